@@ -1,0 +1,1 @@
+"""File formats: mixture JSON/CSV, sample CSV, configs, BOP datasets and results."""
