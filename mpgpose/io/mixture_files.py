@@ -138,7 +138,7 @@ def _remember_file_weights(m: MPG, w: np.ndarray, wu: float) -> MPG:
 def _check_mixture_arrays(m: MPG) -> None:
     """Refuse to write a mixture that could not be read back (NaN, bad box, ...)."""
     for name, arr in (("tangent_wxyz", m.tangent), ("mean", m.mean), ("cov", m.cov)):
-        bad = ~np.isfinite(arr.reshape(len(m), -1)).all(axis=1)
+        bad = ~np.isfinite(arr.reshape(len(m), arr[0].size if len(m) else 1)).all(axis=1)
         if bad.any():
             k = int(np.argmax(bad))
             raise InputError("contains NaN or infinity", field=f"components[{k}].{name}")
@@ -417,7 +417,7 @@ def _build(
         uniform_weight=wu,
         box=box,
         meta=meta,
-        validate=True,
+        validate=K > 0,  # weights and box are checked above; nothing else to check when K == 0
     )
     return _remember_file_weights(m, np.asarray(w, dtype=float), wu)
 
