@@ -16,6 +16,7 @@ from ._app import app
 _COMMAND_MODULES = [
     "mpgpose.cli.engine_cmds",
     "mpgpose.cli.fit_approx_cmd",
+    "mpgpose.cli.teach_cmd",
 ]
 
 for _name in _COMMAND_MODULES:

@@ -68,9 +68,27 @@ def pixel_grid(width: int, height: int, ss: int = 1) -> np.ndarray:
 
 def rays_for_pixels(K: np.ndarray, uv: np.ndarray) -> np.ndarray:
     """(..., 2) pixel coordinates -> (..., 3) ray directions (camera frame) with z = 1."""
-    Kinv = np.linalg.inv(K)
-    uv1 = np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], axis=-1)
-    return uv1 @ Kinv.T
+    K = np.asarray(K, float)
+    uv = np.asarray(uv, float)
+    y = (uv[..., 1] - K[1, 2]) / K[1, 1]
+    x = (uv[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return np.stack([x, y, np.ones_like(x)], axis=-1)
+
+
+_RAY_CACHE: dict = {}
+
+
+def image_rays(K: np.ndarray, width: int, height: int, ss: int = 1) -> np.ndarray:
+    """(height*ss*width*ss, 3) float32 ray directions (z = 1) of all sample centres, cached."""
+    key = (tuple(np.asarray(K, float).reshape(-1)), width, height, ss)
+    r = _RAY_CACHE.get(key)
+    if r is None:
+        if len(_RAY_CACHE) > 8:
+            _RAY_CACHE.clear()
+        r = rays_for_pixels(K, pixel_grid(width, height, ss).reshape(-1, 2)).astype(np.float32)
+        r.setflags(write=False)
+        _RAY_CACHE[key] = r
+    return r
 
 
 def build_scene(items: list[RenderItem]) -> o3d.t.geometry.RaycastingScene:
@@ -90,17 +108,17 @@ def cast(
     scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.ndarray, n_items: int
 ) -> RayHits:
     """Cast rays ``origin + t * dir`` (camera frame, (N,3) each) and return the first hits."""
-    rays = np.concatenate([origins, dirs], axis=1).astype(np.float32)
+    rays = np.empty((len(dirs), 6), np.float32)
+    rays[:, :3] = origins
+    rays[:, 3:] = dirs
     r = scene.cast_rays(o3d.core.Tensor(rays))
-    gid = r["geometry_ids"].numpy().astype(np.int64)
-    hit = gid != o3d.t.geometry.RaycastingScene.INVALID_ID
-    hit &= gid < n_items
-    item = np.where(hit, gid, -1).astype(np.int32)
-    tri = np.where(hit, r["primitive_ids"].numpy().astype(np.int64), 0)
-    t = np.where(hit, r["t_hit"].numpy().astype(np.float64), np.inf)
-    bary = r["primitive_uvs"].numpy().astype(np.float64)
-    n = r["primitive_normals"].numpy().astype(np.float64)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    gid = r["geometry_ids"].numpy()
+    hit = gid < n_items  # INVALID_ID is the largest uint32
+    item = np.where(hit, gid.astype(np.int64), -1).astype(np.int32)
+    tri = np.where(hit, r["primitive_ids"].numpy(), 0).astype(np.int64)
+    t = np.where(hit, r["t_hit"].numpy(), np.inf).astype(np.float64)
+    bary = r["primitive_uvs"].numpy()
+    n = r["primitive_normals"].numpy()  # unit face normals from Open3D
     return RayHits(hit=hit, item=item, tri=tri, bary=bary, t=t, normal_cam=n)
 
 
@@ -222,12 +240,10 @@ def render(
     if light_dir_cam is None:
         light_dir_cam = np.array([0.0, 0.0, -1.0])
     scene = build_scene(items)
-    uv = pixel_grid(width, height, 1).reshape(-1, 2)
-    dirs = rays_for_pixels(K, uv)
-    org = np.zeros_like(dirs)
-    hits = cast(scene, org, dirs, len(items))
+    dirs = image_rays(K, width, height, 1)
+    hits = cast(scene, np.zeros(3, np.float32), dirs, len(items))
     depth = np.where(hits.hit, hits.t * dirs[:, 2], 0.0)
-    dn = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    dn = dirs / np.sqrt((dirs * dirs).sum(1, keepdims=True))
     cos_i = np.where(hits.hit, np.abs((hits.normal_cam * dn).sum(1)), 0.0)
     res = Render(
         depth=depth.reshape(height, width),
@@ -240,9 +256,8 @@ def render(
     if not shade:
         return res
     if supersample > 1:
-        uvs = pixel_grid(width, height, supersample).reshape(-1, 2)
-        dirs_s = rays_for_pixels(K, uvs)
-        hits_s = cast(scene, np.zeros_like(dirs_s), dirs_s, len(items))
+        dirs_s = image_rays(K, width, height, supersample)
+        hits_s = cast(scene, np.zeros(3, np.float32), dirs_s, len(items))
     else:
         dirs_s, hits_s = dirs, hits
     col = shade_hits(

@@ -1,0 +1,110 @@
+"""Descriptor matching with Lowe's ratio test, optionally aware of where taught features sit.
+
+A taught model can hold several descriptors of one physical point (seen from different angles);
+a plain ratio test would then reject exactly the best matches. With ``train_positions`` the
+second-best neighbour is the best one lying more than ``same_point_radius`` from the best
+neighbour's position.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Matches:
+    """Accepted matches: ``query[i]`` <-> ``train[i]``, with L2 distance and ratio (N,) each."""
+
+    query: np.ndarray
+    train: np.ndarray
+    distance: np.ndarray
+    ratio: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.query)
+
+
+def _sq_dists(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a = a.astype(np.float64)
+    b = b.astype(np.float64)
+    d = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T
+    return np.maximum(d, 0.0)
+
+
+def ratio_match(
+    query_desc: np.ndarray,
+    train_desc: np.ndarray,
+    ratio: float = 0.8,
+    *,
+    train_positions: np.ndarray | None = None,
+    same_point_radius: float = 0.003,
+    k: int = 8,
+    chunk: int = 2048,
+) -> Matches:
+    """Match each query descriptor to its nearest train descriptor, keep those passing the ratio.
+
+    Parameters
+    ----------
+    query_desc
+        (Q, D) descriptors (e.g. from a frame).
+    train_desc
+        (T, D) descriptors (e.g. taught features).
+    ratio
+        Accept when ``d1 < ratio * d2`` (L2 distances).
+    train_positions
+        Optional (T, 3) positions (object frame, metres) of the train descriptors; when given,
+        ``d2`` is the distance to the nearest train descriptor farther than
+        ``same_point_radius`` (metres) from the best one (among the ``k`` nearest).
+    """
+    Q, T = len(query_desc), len(train_desc)
+    empty = Matches(np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0))
+    if Q == 0 or T < 2:
+        return empty
+    k = min(k, T)
+    qi_all, ti_all, d_all, r_all = [], [], [], []
+    for s in range(0, Q, chunk):
+        d2 = _sq_dists(query_desc[s : s + chunk], train_desc)
+        nn = np.argpartition(d2, k - 1, axis=1)[:, :k]
+        dn = np.take_along_axis(d2, nn, 1)
+        o = np.argsort(dn, axis=1, kind="stable")
+        nn = np.take_along_axis(nn, o, 1)
+        dn = np.sqrt(np.take_along_axis(dn, o, 1))
+        best = nn[:, 0]
+        if train_positions is None:
+            second = dn[:, 1]
+        else:
+            P = np.asarray(train_positions, float)
+            far = np.linalg.norm(P[nn] - P[best][:, None, :], axis=2) > same_point_radius
+            far[:, 0] = False
+            has = far.any(1)
+            j = np.argmax(far, axis=1)
+            second = np.where(has, dn[np.arange(len(nn)), j], np.inf)
+        r = dn[:, 0] / np.maximum(second, 1e-12)
+        ok = r < ratio
+        qi_all.append(np.nonzero(ok)[0] + s)
+        ti_all.append(best[ok])
+        d_all.append(dn[ok, 0])
+        r_all.append(r[ok])
+    return Matches(np.concatenate(qi_all), np.concatenate(ti_all), np.concatenate(d_all),
+                   np.concatenate(r_all))  # fmt: skip
+
+
+def match_sift(
+    query_desc: np.ndarray,
+    taught_desc: np.ndarray,
+    taught_positions: np.ndarray | None = None,
+    ratio: float = 0.7,
+    same_point_radius: float = 0.003,
+) -> Matches:
+    """Match frame SIFT descriptors to taught ones: RootSIFT + position-aware ratio test.
+
+    The default ratio 0.7 is what the acceptance test of taught features uses (docs/models.md).
+    """
+    from .sift import root_sift
+
+    return ratio_match(
+        root_sift(query_desc), root_sift(taught_desc), ratio,
+        train_positions=taught_positions, same_point_radius=same_point_radius,
+    )  # fmt: skip
