@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,25 +19,6 @@ from mpgpose.io.mixture_files import (
     save_samples,
 )
 from mpgpose.mpg.mixture import MPG
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(autouse=True)
-def _normalizer_coefficients():
-    """Sinc-rule coefficients while configs/normalizer/default.yaml is not yet shipped."""
-    if (ROOT / "configs" / "normalizer" / "default.yaml").exists():
-        yield
-        return
-    from mpgpose.mpg import normalization
-
-    old = normalization._ACTIVE, normalization._ACTIVE_NAME
-    h = 0.25
-    v = np.arange(-25, 4.5, h)
-    normalization._ACTIVE = (h * np.exp(2 * v - np.exp(v)), np.exp(v))
-    normalization._ACTIVE_NAME = "sinc-test"
-    yield
-    normalization._ACTIVE, normalization._ACTIVE_NAME = old
 
 
 def make_mixture(seed: int = 0, K: int = 5, uniform: float = 0.1, meta=None) -> MPG:
