@@ -17,6 +17,7 @@ _COMMAND_MODULES = [
     "mpgpose.cli.engine_cmds",
     "mpgpose.cli.fit_approx_cmd",
     "mpgpose.cli.teach_cmd",
+    "mpgpose.cli.synth_cmd",
 ]
 
 for _name in _COMMAND_MODULES:

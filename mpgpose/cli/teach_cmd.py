@@ -52,15 +52,15 @@ def teach_cmd(
         None, "--config", help="YAML file with teaching parameters (see configs/teach.yaml); "
         "command-line options override it."),
     views: int = typer.Option(
-        None, "--views", help="Number of view directions on the sphere [config n_views: 80]; "
+        None, "--views", help="Number of view directions on the sphere (default config n_views: 80); "
         "0 = teach from --images only."),
     distances: str = typer.Option(
-        None, "--distances", help="Comma-separated camera distances in metres [0.45,0.8]."),
-    width: int = typer.Option(None, "--width", help="Render width in pixels [640]."),
-    height: int = typer.Option(None, "--height", help="Render height in pixels [480]."),
-    focal: float = typer.Option(None, "--focal", help="Render focal length in pixels [600]."),
+        None, "--distances", help="Comma-separated camera distances in metres (default 0.45,0.8)."),
+    width: int = typer.Option(None, "--width", help="Render width in pixels (default 640)."),
+    height: int = typer.Option(None, "--height", help="Render height in pixels (default 480)."),
+    focal: float = typer.Option(None, "--focal", help="Render focal length in pixels (default 600)."),
     min_obs: int = typer.Option(
-        None, "--min-obs", help="Detections a taught feature needs [2]."),
+        None, "--min-obs", help="Detections a taught feature needs (default 2)."),
     edges: bool = typer.Option(True, "--edges/--no-edges", help="Also extract edge features."),
     min_dihedral: float = typer.Option(
         30.0, "--min-dihedral", help="Edges: least angle (deg) between adjacent face normals."),
@@ -156,7 +156,7 @@ def teach_cmd(
                       "mesh": os.path.relpath(src.mesh_path.resolve(), tdir.resolve()),
                       "mesh_unit": src.unit,
                       "teach": {"config": asdict(cfg), "stats": stats,
-                                "images": [str(p) for p in images or []]}}  # fmt: skip
+                                "images": (default str(p) for p in images or [)]}}  # fmt: skip
         save_features(tdir, feats)
         msg = f"obj {src.obj_id}: {stats['features']} features from {stats['detections']} " \
               f"detections ({len(poses)} views, {n_img} images)"  # fmt: skip
