@@ -52,13 +52,14 @@ def teach_cmd(
         None, "--config", help="YAML file with teaching parameters (see configs/teach.yaml); "
         "command-line options override it."),
     views: int = typer.Option(
-        None, "--views", help="Number of view directions on the sphere (default config n_views: 80); "
+        None, "--views", help="Number of view directions on the sphere (default 80); "
         "0 = teach from --images only."),
     distances: str = typer.Option(
         None, "--distances", help="Comma-separated camera distances in metres (default 0.45,0.8)."),
     width: int = typer.Option(None, "--width", help="Render width in pixels (default 640)."),
     height: int = typer.Option(None, "--height", help="Render height in pixels (default 480)."),
-    focal: float = typer.Option(None, "--focal", help="Render focal length in pixels (default 600)."),
+    focal: float = typer.Option(
+        None, "--focal", help="Render focal length in pixels (default 600)."),
     min_obs: int = typer.Option(
         None, "--min-obs", help="Detections a taught feature needs (default 2)."),
     edges: bool = typer.Option(True, "--edges/--no-edges", help="Also extract edge features."),
@@ -156,7 +157,7 @@ def teach_cmd(
                       "mesh": os.path.relpath(src.mesh_path.resolve(), tdir.resolve()),
                       "mesh_unit": src.unit,
                       "teach": {"config": asdict(cfg), "stats": stats,
-                                "images": (default str(p) for p in images or [)]}}  # fmt: skip
+                                "images": [str(p) for p in images or []]}}  # fmt: skip
         save_features(tdir, feats)
         msg = f"obj {src.obj_id}: {stats['features']} features from {stats['detections']} " \
               f"detections ({len(poses)} views, {n_img} images)"  # fmt: skip
