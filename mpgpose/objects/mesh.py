@@ -329,7 +329,10 @@ def load_mesh(path: str | Path, *, unit: str = "mm", name: str | None = None) ->
             uv = np.asarray(vis.uv, dtype=np.float64)
     if texture is None:
         try:
-            vc = np.asarray(tm.visual.to_color().vertex_colors)
+            cv = vis if vis.kind in ("vertex", "face") and hasattr(vis, "vertex_colors") else None
+            if cv is None:
+                cv = vis.to_color()
+            vc = np.asarray(cv.vertex_colors)
             if vc.ndim == 2 and len(vc) == len(tm.vertices):
                 if not np.all(vc[:, :3] == vc[0, :3]):
                     colors = vc[:, :3].astype(np.uint8)
