@@ -76,7 +76,9 @@ def test_scene_gt_roundtrip_mm(tmp_path):
 
 
 def test_bop_loader_names_field(tmp_path):
-    (tmp_path / "g.json").write_text('{"0": [{"cam_R_m2c": [1,0,0], "cam_t_m2c": [0,0,1], "obj_id": 1}]}')
+    (tmp_path / "g.json").write_text(
+        '{"0": [{"cam_R_m2c": [1,0,0], "cam_t_m2c": [0,0,1], "obj_id": 1}]}'
+    )
     with pytest.raises(InputError, match=r"0\[0\]\.cam_R_m2c"):
         read_scene_gt(tmp_path / "g.json")
 
