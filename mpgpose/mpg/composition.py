@@ -1,0 +1,252 @@
+"""Composition ``X ∘ Y`` of pose distributions and the inverse of one.
+
+With both inputs re-centred (rotation means zero) and Gibbs coordinates ``a`` (of X), ``b`` (of Y),
+the result in the chart at ``p = p_X p_Y`` is exactly
+
+    x = g(R(p_Y)ᵀ a, b),        t = R(p_X) R(a) t_Y + t_X.
+
+Linearized (narrow components): mean ``[0; R(p_X) μ_Yt + μ_Xt]``, covariance
+``A Σ_X Aᵀ + B Σ_Y Bᵀ`` with ``A = [[R(p_Y)ᵀ, 0], [−2 R(p_X)[μ_Yt]×, I]]`` and
+``B = blkdiag(I, R(p_X))`` (from ``R(a) v ≈ v − 2 [v]× a``). Mixtures: all pairs, weights
+``w_i v_j``.
+
+Wide components of X (rotation spread × lever arm large against the translation spread) are split
+first into narrower pieces (:mod:`mpgpose.mpg.splitting`), so the curvature of the arc that the
+lever sweeps is kept. An exactly known pose is an MPG-free argument: a tuple ``(q, t)`` or a 4×4
+matrix.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ValidationError
+from ..geometry import (
+    gibbs_compose,
+    gibbs_compose_jacobians,
+    gibbs_to_matrix,
+    matrix_to_quat,
+    qmul,
+    quat_to_matrix,
+    rotate,
+)
+from .mixture import MPG, Box
+from .splitting import lever_split_factors, split_components
+
+DEFAULT_SPLIT_TOLERANCE = 0.1
+
+
+def _as_exact_pose(x) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(q (4,), t (3,))`` if ``x`` is an exactly known pose, else ``None``."""
+    if isinstance(x, MPG):
+        return None
+    if isinstance(x, tuple | list) and len(x) == 2:
+        q = np.asarray(x[0], dtype=float).reshape(4)
+        t = np.asarray(x[1], dtype=float).reshape(3)
+        return q / np.linalg.norm(q), t
+    arr = np.asarray(x, dtype=float)
+    if arr.shape == (4, 4):
+        return matrix_to_quat(arr[:3, :3]), arr[:3, 3].copy()
+    raise ValidationError("expected an MPG, a (q, t) pair or a 4x4 pose matrix")
+
+
+def _split_wide(
+    m_t, m_mean, m_cov, m_lw, lever: np.ndarray, extra_sd: np.ndarray, tolerance: float
+):
+    """Split wide components (per-component lever arms ``(K,3)``), re-centre the pieces."""
+    trans_sd = np.sqrt(np.maximum(np.linalg.eigvalsh(m_cov[:, 3:, 3:])[:, 0], 0.0) + extra_sd**2)
+    sig = lever_split_factors(m_cov, lever, trans_sd, tolerance)
+    need = np.any(sig < 1.0, axis=1)
+    if not need.any():
+        return m_t, m_mean, m_cov, m_lw
+    mean_s, cov_s, lw_s, parent = split_components(m_mean[need], m_cov[need], m_lw[need], sig[need])
+    # Pieces stay in their parent's chart: re-centring them would linearize a chart change of a
+    # still-wide Gaussian (the unsplit axes), which costs more accuracy than it buys.
+    t_s = m_t[need][parent]
+    keep = ~need
+    return (
+        np.concatenate([m_t[keep], t_s]),
+        np.concatenate([m_mean[keep], mean_s]),
+        np.concatenate([m_cov[keep], cov_s]),
+        np.concatenate([m_lw[keep], lw_s]),
+    )
+
+
+def unscented_in_rotation(a: np.ndarray, S_aa: np.ndarray, f) -> tuple:
+    """Unscented moments of ``f(a)`` for ``a ~ N(a, S_aa)`` (3-D rotation part only).
+
+    Sigma points ``a ± sqrt(3) L e_k`` (``L L ᵀ = S_aa``, weights 1/6) match the Gaussian's moments
+    up to fourth order along the axes. Returns ``mean (P,d)``, ``cov (P,d,d)`` and the statistical
+    linearization ``F = Cov(f, a) S_aa⁻¹`` ``(P,d,3)``. An exactly known rotation (``S_aa = 0``)
+    gives ``f(a)``, zero covariance and ``F = 0``.
+    """
+    jitter = 1e-300 + 1e-18 * np.trace(S_aa, axis1=1, axis2=2)[:, None, None]
+    L = np.linalg.cholesky(S_aa + jitter * np.eye(3))
+    offsets = np.sqrt(3.0) * np.concatenate([np.swapaxes(L, 1, 2), -np.swapaxes(L, 1, 2)], axis=1)
+    a_s = a[:, None, :] + offsets  # (P,6,3)
+    y = f(a_s)  # (P,6,d)
+    mean = y.mean(axis=1)
+    dev = y - mean[:, None, :]
+    cov = np.einsum("psi,psj->pij", dev, dev) / 6.0
+    c_fa = np.einsum("psi,psj->pij", dev, offsets) / 6.0
+    # F = C_fa S_aa⁻¹ via the Cholesky factor (jittered, so exact rotations give F = 0).
+    F = np.swapaxes(
+        np.linalg.solve(
+            np.swapaxes(L, 1, 2), np.linalg.solve(L, np.swapaxes(c_fa, 1, 2))
+        ), 1, 2
+    )  # fmt: skip
+    return mean, cov, F
+
+
+def _compose_uniform_box(X: MPG | None, Y: MPG | None, qX, tX, qY, tY) -> Box | None:
+    """A box holding the translations reached when either side is uniform."""
+    boxes = []
+    if X is not None and X.uniform_log_weight > -np.inf:
+        reach = np.max(np.linalg.norm(tY, axis=1)) if len(tY) else 0.0
+        if Y is not None and Y.uniform_log_weight > -np.inf:
+            reach = max(reach, np.max(np.abs(np.stack([Y.box.lo, Y.box.hi]))) * np.sqrt(3))
+        boxes.append((X.box.lo - reach, X.box.hi + reach))
+    if Y is not None and Y.uniform_log_weight > -np.inf:
+        reach = np.max(np.linalg.norm(np.stack([Y.box.lo, Y.box.hi]), axis=1))
+        if len(tX):
+            boxes.append((tX.min(axis=0) - reach, tX.max(axis=0) + reach))
+    if not boxes:
+        return None
+    lo = np.min([b[0] for b in boxes], axis=0)
+    hi = np.max([b[1] for b in boxes], axis=0)
+    return Box(lo, hi)
+
+
+def compose(x, y, *, split_tolerance: float = DEFAULT_SPLIT_TOLERANCE, reduce=False) -> MPG:
+    """Distribution of ``T_X ∘ T_Y`` (``(q1 q2, R(q1) t2 + t1)``) for independent X and Y.
+
+    Parameters
+    ----------
+    x, y
+        :class:`MPG` or an exactly known pose: ``(q, t)`` (wxyz, metres) or a 4×4 matrix.
+        Typical use: ``compose(T_cam_feat, T_feat_obj)`` gives ``T_cam_obj``.
+    split_tolerance
+        Allowed ratio of the lever-arm curvature to the translation spread before wide
+        components of ``x`` are split (smaller = more pieces, more accurate).
+    reduce
+        ``False`` (default), ``True`` or a dict of :func:`mpgpose.mpg.reduction.reduce` settings.
+
+    Returns
+    -------
+    MPG
+        Re-centred mixture in the reference frame of ``x``. A uniform part of either input
+        becomes a uniform part of the result (its box widened by the other side's reach).
+    """
+    ex, ey = _as_exact_pose(x), _as_exact_pose(y)
+    if ex is not None and ey is not None:
+        raise ValidationError("at least one argument of compose must be a mixture")
+    if ex is not None:
+        X = None
+        tX_, mX, SX, lwX = ex[0][None], np.r_[np.zeros(3), ex[1]][None], np.zeros((1, 6, 6)), [0.0]
+        lwX = np.asarray(lwX)
+        luX = -np.inf
+    else:
+        X = x
+        tX_, mX, SX = x.tangent, x.mean, x.cov
+        lwX, luX = x.log_weight, x.uniform_log_weight
+    if ey is not None:
+        Y = None
+        tY_, mY, SY, lwY = ey[0][None], np.r_[np.zeros(3), ey[1]][None], np.zeros((1, 6, 6)), [0.0]
+        lwY = np.asarray(lwY)
+        luY = -np.inf
+    else:
+        Y = y
+        tY_, mY, SY = y.tangent, y.mean, y.cov
+        lwY, luY = y.log_weight, y.uniform_log_weight
+    # Split wide X components against the largest lever arm (and its spread) they will swing.
+    if X is not None and len(tX_) and len(tY_):
+        jmax = np.argmax(np.linalg.norm(mY[:, 3:], axis=1))
+        lever = np.broadcast_to(mY[jmax, 3:], (len(tX_), 3))
+        extra = np.full(len(tX_), np.sqrt(np.min(np.linalg.eigvalsh(SY[:, 3:, 3:])[:, 0])))
+        tX_, mX, SX, lwX = _split_wide(tX_, mX, SX, lwX, lever, extra, split_tolerance)
+    KX, KY = len(tX_), len(tY_)
+    ii, jj = np.meshgrid(np.arange(KX), np.arange(KY), indexing="ij")
+    ii, jj = ii.ravel(), jj.ravel()
+    pX, pY = tX_[ii], tY_[jj]
+    RX, RY = quat_to_matrix(pX), quat_to_matrix(pY)
+    a, SX_p = mX[ii, :3], SX[ii]
+    b, muYt = mY[jj, :3], mY[jj, 3:]
+
+    def f(a_s: np.ndarray) -> np.ndarray:
+        # Exact map of X's rotation at fixed Y means: [g(R(p_Y)ᵀ a, b); R(p_X) R(a) μ_Yt].
+        u = np.einsum("pji,psj->psi", RY, a_s)
+        x = gibbs_compose(u, b[:, None, :])
+        t = np.einsum("psij,pj->psi", RX[:, None] @ gibbs_to_matrix(a_s), muYt)
+        return np.concatenate([x, t], axis=-1)
+
+    f_mean, f_cov, F = unscented_in_rotation(a, SX_p[:, :3, :3], f)
+    # X's translation enters linearly: y = f(a) + E t_X + B δY with E = [0; I]; the cross
+    # covariance of f(a) with t_X follows exactly from the regression F (jointly Gaussian a, t_X).
+    E = np.zeros((ii.size, 6, 3))
+    E[:, 3:, :] = np.eye(3)
+    cross = F @ SX_p[:, :3, 3:] @ np.swapaxes(E, 1, 2)
+    cov = f_cov + E @ SX_p[:, 3:, 3:] @ np.swapaxes(E, 1, 2) + cross + np.swapaxes(cross, 1, 2)
+    # Y enters to first order at X's rotation mean.
+    u_mean = np.einsum("pji,pj->pi", RY, a)
+    _, J_b = gibbs_compose_jacobians(u_mean, b)
+    B = np.zeros((ii.size, 6, 6))
+    B[:, :3, :3] = J_b
+    B[:, 3:, 3:] = RX @ gibbs_to_matrix(a)
+    cov = cov + B @ SY[jj] @ np.swapaxes(B, 1, 2)
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    tangent = qmul(pX, pY)
+    mean = f_mean + np.concatenate([np.zeros((ii.size, 3)), mX[ii, 3:]], axis=1)
+    lw = lwX[ii] + lwY[jj]
+    # Probability that neither side is the uniform: components get that mass (already in lw).
+    log_u = -np.inf
+    if luX > -np.inf or luY > -np.inf:
+        p_comp = (1 - np.exp(luX)) * (1 - np.exp(luY))
+        log_u = float(np.log1p(-p_comp)) if p_comp < 1 else -np.inf
+    box = _compose_uniform_box(X, Y, tX_, mX[:, 3:], tY_, mY[:, 3:])
+    out = MPG.from_log_weights(tangent, mean, cov, lw, log_u, box, validate=False)
+    if reduce:
+        from .reduction import reduce as reduce_fn
+
+        out = reduce_fn(out, **(reduce if isinstance(reduce, dict) else {}))
+    return out
+
+
+def inverse(m: MPG, *, split_tolerance: float = DEFAULT_SPLIT_TOLERANCE) -> MPG:
+    """Distribution of ``T⁻¹ = (q*, −R(q)ᵀ t)``.
+
+    In the chart at ``p*`` the rotation is exact, ``x' = −R(p) a``; the translation
+    ``t' = −R(a)ᵀ R(p)ᵀ t`` is linearized, after splitting components whose rotation spread swings
+    their own translation (the lever) too far.
+    """
+    if len(m) == 0:
+        return m.copy()
+    t_, mu, S = m.tangent, m.mean, m.cov
+    lw = m.log_weight
+    lever = rotate(t_ * np.array([1, -1, -1, -1]), mu[:, 3:])
+    t_, mu, S, lw = _split_wide(t_, mu, S, lw, lever, np.zeros(len(t_)), split_tolerance)
+    pc = t_ * np.array([1.0, -1.0, -1.0, -1.0])
+    Rp = quat_to_matrix(t_)
+    a = mu[:, :3]
+    v = np.einsum("kji,kj->ki", Rp, mu[:, 3:])  # R(p)ᵀ μ_t
+
+    def f(a_s: np.ndarray) -> np.ndarray:
+        # Exact map at the translation mean: [−R(p) a; −R(a)ᵀ R(p)ᵀ μ_t].
+        x = -np.einsum("kij,ksj->ksi", Rp, a_s)
+        t = -np.einsum("ksij,kj->ksi", gibbs_to_matrix(-a_s), v)
+        return np.concatenate([x, t], axis=-1)
+
+    f_mean, f_cov, F = unscented_in_rotation(a, S[:, :3, :3], f)
+    # The translation enters linearly (first order at the rotation mean): E = [0; −R(a)ᵀR(p)ᵀ].
+    E = np.zeros((len(t_), 6, 3))
+    E[:, 3:, :] = -gibbs_to_matrix(-a) @ np.swapaxes(Rp, 1, 2)
+    cross = F @ S[:, :3, 3:] @ np.swapaxes(E, 1, 2)
+    cov = f_cov + E @ S[:, 3:, 3:] @ np.swapaxes(E, 1, 2) + cross + np.swapaxes(cross, 1, 2)
+    mean = f_mean
+    box = None
+    if m.uniform_log_weight > -np.inf:
+        reach = np.max(np.linalg.norm(np.stack([m.box.lo, m.box.hi]), axis=1))
+        box = Box(-np.full(3, reach), np.full(3, reach))
+    return MPG.from_log_weights(
+        pc, mean, 0.5 * (cov + np.swapaxes(cov, 1, 2)), lw, m.uniform_log_weight, box,
+        dict(m.meta), validate=False,
+    )  # fmt: skip

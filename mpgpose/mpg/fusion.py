@@ -1,0 +1,214 @@
+"""Fusion: the normalized product of two pose mixtures (independent evidence on one pose).
+
+For every pair of components ``(i, j)`` (all pairs at once, batch-first):
+
+1. Chart change ``A → B`` (exact, projective): ``x_B = φ(x) = g(d, x)``, ``d = x_B(p_A)``.
+2. Linearize ``φ`` at ``x_lin`` (Jacobian ``J``): in chart A, ``N_B`` becomes
+   ``|det J|⁻¹ N([x;t]; [x_s; μ_Bt], T Σ_B Tᵀ)`` with ``x_s = x_lin − J⁻¹(φ(x_lin) − μ_Br)`` and
+   ``T = blkdiag(J⁻¹, I₃)``.
+3. Gaussian product: ``N(y; m1, S1) N(y; m2, S2) = N(m1; m2, S1+S2) N(y; m, S)``.
+4. Mass ``c = w_A w_B N(m1; m2, S1+S2) |det J|⁻¹ Z(m, S) / (Z_A Z_B)``.
+5. Iterated linearization: ``x_lin`` starts at A's mean (the data, never the identity) and moves to
+   the posterior mean for ``iterations`` rounds.
+6. Re-center the result on its mode; the uniform component multiplies like any proper density:
+   ``u_A · pg_j`` keeps ``pg_j`` with mass ``w0 w_j / (π² V_A)`` (the box is taken to contain the
+   component), ``u_A · u_B`` is uniform on the box intersection.
+
+``log Σ c`` is the log evidence ``log ∫ p_A p_B dS dt``, stored in ``meta["log_evidence"]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import logsumexp
+
+from ..errors import ValidationError
+from ..geometry import chart_change, chart_change_jacobian, to_chart
+from .mixture import LOG_PI2, MPG, Box
+from .normalization import log_normalizer
+from .recenter import recenter_arrays
+
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+def fuse_pairs(
+    tA: np.ndarray,
+    mA: np.ndarray,
+    SA: np.ndarray,
+    tB: np.ndarray,
+    mB: np.ndarray,
+    SB: np.ndarray,
+    iterations: int = 3,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Products of paired PGs (``P`` pairs) in chart A.
+
+    Parameters
+    ----------
+    tA, mA, SA, tB, mB, SB
+        Tangent points ``(P,4)``, means ``(P,6)``, covariances ``(P,6,6)`` of both sides.
+    iterations
+        Linearization rounds (1 = plain linearization at A's mean).
+
+    Returns
+    -------
+    mean : (P,6)
+        Posterior mean in chart A (not re-centred).
+    cov : (P,6,6)
+        Posterior covariance.
+    log_mass : (P,)
+        ``log(N(m1; m2, S1+S2) |det J|⁻¹ Z(m, S))`` — the pair's unnormalized log mass before
+        the input weights and normalizers; ``-inf`` for pairs that cannot overlap (antipodal).
+    log_z : (P,)
+        ``log Z`` of the posterior components (in chart A).
+    """
+    with np.errstate(all="ignore"):
+        d = to_chart(tB, tA)  # x_B(p_A), (P,3)
+        x_lin = mA[:, :3].copy()
+        SB_rr_t = SB
+        eye3 = np.eye(3)
+        for _ in range(max(1, iterations)):
+            phi = chart_change(d, x_lin)
+            J = chart_change_jacobian(d, x_lin)
+            Jinv = np.linalg.inv(J)
+            x_s = x_lin - np.einsum("pij,pj->pi", Jinv, phi - mB[:, :3])
+            T = np.zeros_like(SB)
+            T[:, :3, :3] = Jinv
+            T[:, 3:, 3:] = eye3
+            S2 = T @ SB_rr_t @ np.swapaxes(T, 1, 2)
+            m2 = np.concatenate([x_s, mB[:, 3:]], axis=1)
+            S = SA + S2
+            S = 0.5 * (S + np.swapaxes(S, 1, 2))
+            L = np.linalg.cholesky(S)
+            # Gain K = SA S⁻¹ via Cholesky solves; posterior m = mA + K (m2 − mA), P = SA − K SA.
+            resid = m2 - mA
+            Kt = np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, SA))  # S⁻¹ SA
+            m = mA + np.einsum("pji,pj->pi", Kt, resid)
+            P = SA - np.swapaxes(Kt, 1, 2) @ SA
+            P = 0.5 * (P + np.swapaxes(P, 1, 2))
+            x_lin = m[:, :3]
+        z = np.linalg.solve(L, resid[..., None])[..., 0]
+        log_overlap = (
+            -0.5 * np.sum(z * z, axis=1)
+            - np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+            - 3.0 * _LOG_2PI
+        )
+        log_det_J = np.log(np.abs(np.linalg.det(J)))
+        log_z = log_normalizer(m[:, :3], P[:, :3, :3])
+        log_mass = log_overlap - log_det_J + log_z
+    bad = ~np.isfinite(log_mass) | ~np.isfinite(m).all(axis=1) | ~np.isfinite(P).all(axis=(1, 2))
+    if bad.any():
+        log_mass = np.where(bad, -np.inf, log_mass)
+        m = np.where(bad[:, None], mA, m)
+        P = np.where(bad[:, None, None], SA, P)
+        log_z = np.where(bad, 0.0, log_z)
+    return m, P, log_mass, log_z
+
+
+def fuse(a: MPG, b: MPG, *, iterations: int = 3, reduce: bool | dict = True) -> MPG:
+    """Normalized product of two pose mixtures: the posterior of independent evidence.
+
+    Parameters
+    ----------
+    a, b
+        Mixtures over the same pose (same reference frame).
+    iterations
+        Rounds of iterated linearization of the chart change (default 3).
+    reduce
+        ``True`` (default) reduces the result with the default settings of
+        :func:`mpgpose.mpg.reduction.reduce`; a dict passes its own settings; ``False`` keeps
+        all pair products.
+
+    Returns
+    -------
+    MPG
+        The posterior, re-centred; ``meta["log_evidence"]`` is ``log ∫ p_a p_b dS dt`` and
+        ``meta["reduction"]`` (when reduced) reports what was pruned and merged.
+
+    Raises
+    ------
+    ValidationError
+        If the product is zero everywhere (e.g. disjoint uniform boxes and no components).
+    """
+    KA, KB = len(a), len(b)
+    ia, ib = np.meshgrid(np.arange(KA), np.arange(KB), indexing="ij")
+    ia, ib = ia.ravel(), ib.ravel()
+    parts_t, parts_m, parts_c, parts_lw = [], [], [], []
+    if ia.size:
+        m, P, log_mass, _ = fuse_pairs(
+            a.tangent[ia], a.mean[ia], a.cov[ia], b.tangent[ib], b.mean[ib], b.cov[ib], iterations
+        )
+        lw = a.log_weight[ia] + b.log_weight[ib] + log_mass - a.log_z[ia] - b.log_z[ib]
+        parts_t.append(a.tangent[ia])
+        parts_m.append(m)
+        parts_c.append(P)
+        parts_lw.append(lw)
+    # Uniform of one side times the components of the other: the component is kept.
+    if a.uniform_log_weight > -np.inf and KB:
+        parts_t.append(b.tangent)
+        parts_m.append(b.mean)
+        parts_c.append(b.cov)
+        parts_lw.append(a.uniform_log_weight + b.log_weight - LOG_PI2 - np.log(a.box.volume))
+    if b.uniform_log_weight > -np.inf and KA:
+        parts_t.append(a.tangent)
+        parts_m.append(a.mean)
+        parts_c.append(a.cov)
+        parts_lw.append(b.uniform_log_weight + a.log_weight - LOG_PI2 - np.log(b.box.volume))
+    lu, box = -np.inf, None
+    if a.uniform_log_weight > -np.inf and b.uniform_log_weight > -np.inf:
+        box = a.box.intersect(b.box)
+        if np.all(box.hi > box.lo):
+            lu = (
+                a.uniform_log_weight
+                + b.uniform_log_weight
+                + np.log(box.volume)
+                - np.log(a.box.volume)
+                - np.log(b.box.volume)
+                - LOG_PI2
+            )
+        else:
+            box = None
+    if parts_t:
+        tangent = np.concatenate(parts_t)
+        mean = np.concatenate(parts_m)
+        cov = np.concatenate(parts_c)
+        lw = np.concatenate(parts_lw)
+    else:
+        tangent, mean, cov, lw = (
+            np.zeros((0, 4)),
+            np.zeros((0, 6)),
+            np.zeros((0, 6, 6)),
+            np.zeros(0),
+        )
+    keep = np.isfinite(lw)
+    tangent, mean, cov, lw = tangent[keep], mean[keep], cov[keep], lw[keep]
+    log_evidence = float(logsumexp(np.append(lw, lu)))
+    if not np.isfinite(log_evidence):
+        raise ValidationError("the two mixtures do not overlap: their product is zero everywhere")
+    if len(tangent):
+        tangent, mean, cov = recenter_arrays(tangent, mean, cov)
+    if box is None and lu == -np.inf:
+        box = None
+    meta = {"log_evidence": log_evidence}
+    out = MPG(tangent, mean, cov, lw - log_evidence, float(lu - log_evidence), box, meta)
+    if reduce:
+        from .reduction import reduce as reduce_fn
+
+        out = reduce_fn(out, **(reduce if isinstance(reduce, dict) else {}))
+        out.meta["log_evidence"] = log_evidence
+    return out
+
+
+def fuse_many(mixtures: list[MPG], **kwargs) -> MPG:
+    """Fuse a sequence left to right; ``meta["log_evidence"]`` is the sum of the steps'."""
+    if not mixtures:
+        raise ValidationError("nothing to fuse: no mixtures given")
+    out = mixtures[0].copy()
+    total = 0.0
+    for m in mixtures[1:]:
+        out = fuse(out, m, **kwargs)
+        total += out.meta["log_evidence"]
+    out.meta["log_evidence"] = total
+    return out
+
+
+__all__ = ["Box", "fuse", "fuse_many", "fuse_pairs"]

@@ -1,0 +1,135 @@
+"""Normalizer of projected Gaussians.
+
+A projected Gaussian with rotation mean ``μ_r`` and rotation covariance ``Σ_rr`` (Gibbs chart) has
+
+    Z = E_{x ~ N(μ_r, Σ_rr)} [ (1 + |x|²)⁻² ],
+
+the probability mass that the measure ``dS = (1+|x|²)⁻² d³x`` gives the Gaussian. With the
+exponential sum ``(1+r²)⁻² ≈ Σ_i a_i exp(−b_i r²)`` each term has the closed form
+
+    I_i = a_i det(I₃ + 2 b_i Σ_rr)^(−1/2) exp(−½ μ_rᵀ (Σ_rr + I/(2 b_i))⁻¹ μ_r),   Z ≈ Σ_i I_i.
+
+(The seed paper prints ``(2π)³ / det(2bR + Σ⁻¹)``: the determinant belongs under a square root and
+the Gaussian's own normalization must be included.) In the eigenbasis ``Σ_rr = U diag(λ) Uᵀ``,
+``ν = Uᵀ μ_r``, every term costs a few flops:
+
+    log I_i = log a_i − ½ Σ_j log(1 + 2 b_i λ_j) − Σ_j b_i ν_j² / (1 + 2 b_i λ_j).
+
+Which coefficient set is used is a setting: :func:`set_coefficients` (a name under
+``configs/normalizer/`` or a YAML path), or the environment variable ``MPGPOSE_NORMALIZER``; the
+default set ``"default"`` (a sinc quadrature rule) gives Z to far better than 1e-6 relative.
+An exact reference for tests, :func:`normalizer_quadrature`, uses
+``(1+u)⁻² = ∫₀^∞ s e^(−s) e^(−s u) ds`` and ``scipy.integrate.quad``.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from scipy import integrate
+from scipy.special import logsumexp
+
+_ACTIVE: tuple[np.ndarray, np.ndarray] | None = None
+_ACTIVE_NAME: str | None = None
+
+
+def set_coefficients(name_or_path: str = "default") -> None:
+    """Choose the exponential-sum coefficients used by :func:`normalizer` from now on.
+
+    Parameters
+    ----------
+    name_or_path
+        A set name under ``configs/normalizer/`` (``default``, ``minimax2``, ``minimax4``,
+        ``minimax6``, ...) or a path to a YAML file written by ``mpgpose fit-approx``.
+    """
+    global _ACTIVE, _ACTIVE_NAME
+    from .expfit import load_coefficients
+
+    fit = load_coefficients(name_or_path)
+    _ACTIVE = (np.asarray(fit.a, dtype=float), np.asarray(fit.b, dtype=float))
+    _ACTIVE_NAME = name_or_path
+
+
+def active_coefficients() -> tuple[np.ndarray, np.ndarray]:
+    """The coefficients ``(a (n,), b (n,))`` in use (loaded on first use)."""
+    if _ACTIVE is None:
+        set_coefficients(os.environ.get("MPGPOSE_NORMALIZER", "default"))
+    assert _ACTIVE is not None
+    return _ACTIVE
+
+
+def active_coefficients_name() -> str:
+    """Name or path of the coefficient set in use."""
+    active_coefficients()
+    assert _ACTIVE_NAME is not None
+    return _ACTIVE_NAME
+
+
+def log_normalizer_terms(
+    mean_r: np.ndarray, cov_rr: np.ndarray, coefficients: tuple | None = None
+) -> np.ndarray:
+    """Per-term log masses ``log I_i``; ``(K,3), (K,3,3) -> (K, n_terms)``."""
+    a, b = active_coefficients() if coefficients is None else coefficients
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    mean_r = np.asarray(mean_r, dtype=float)
+    cov_rr = np.asarray(cov_rr, dtype=float)
+    lam, U = np.linalg.eigh(cov_rr)  # (K,3), (K,3,3)
+    lam = np.maximum(lam, 0.0)
+    nu2 = np.einsum("kji,kj->ki", U, mean_r) ** 2  # (K,3)
+    one_plus = 1.0 + 2.0 * b[None, :, None] * lam[:, None, :]  # (K,n,3)
+    return (
+        np.log(a)[None, :]
+        - 0.5 * np.sum(np.log(one_plus), axis=-1)
+        - np.sum(b[None, :, None] * nu2[:, None, :] / one_plus, axis=-1)
+    )
+
+
+def log_normalizer(
+    mean_r: np.ndarray, cov_rr: np.ndarray, coefficients: tuple | None = None
+) -> np.ndarray:
+    """``log Z`` for a batch of rotation means ``(K,3)`` and covariances ``(K,3,3)`` -> ``(K,)``."""
+    return logsumexp(log_normalizer_terms(mean_r, cov_rr, coefficients), axis=-1)
+
+
+def normalizer(
+    mean_r: np.ndarray, cov_rr: np.ndarray, coefficients: tuple | None = None
+) -> np.ndarray:
+    """Normalizer ``Z`` of projected Gaussians: ``(K,3), (K,3,3) -> (K,)``.
+
+    Parameters
+    ----------
+    mean_r
+        Rotation part of the means (Gibbs coordinates in each component's own chart).
+    cov_rr
+        Rotation blocks of the covariances (a parameter, not the covariance of ``x``).
+    coefficients
+        ``(a, b)`` of an exponential sum; default: the active set (:func:`set_coefficients`).
+    """
+    mean_r = np.asarray(mean_r, dtype=float)
+    single = mean_r.ndim == 1
+    z = np.exp(
+        log_normalizer(np.atleast_2d(mean_r), np.asarray(cov_rr).reshape(-1, 3, 3), coefficients)
+    )
+    return z[0] if single else z
+
+
+def normalizer_quadrature(mean_r: np.ndarray, cov_rr: np.ndarray) -> float:
+    """Exact ``Z`` of one component by adaptive quadrature (reference for tests; slow).
+
+    Uses ``Z = ∫₀^∞ s e^(−s) E[e^(−s|x|²)] ds`` with the Gaussian Laplace transform
+    ``E[e^(−s|x|²)] = det(I + 2sΣ)^(−1/2) exp(−s μᵀ (I + 2sΣ)⁻¹ μ)``.
+    """
+    mean_r = np.asarray(mean_r, dtype=float).reshape(3)
+    lam, U = np.linalg.eigh(np.asarray(cov_rr, dtype=float).reshape(3, 3))
+    nu2 = (U.T @ mean_r) ** 2
+
+    def integrand(v: float) -> float:
+        # Substitute s = e^v so the integrand is smooth on the real line.
+        s = np.exp(v)
+        op = 1.0 + 2.0 * s * lam
+        return float(s * s * np.exp(-s - 0.5 * np.sum(np.log(op)) - s * np.sum(nu2 / op)))
+
+    val, _ = integrate.quad(integrand, -40.0, 5.0, limit=500, epsabs=0.0, epsrel=1e-12)
+    return val

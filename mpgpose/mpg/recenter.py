@@ -1,0 +1,39 @@
+"""Re-centering: move each component's tangent point onto its mean rotation.
+
+For a component with tangent ``p`` and rotation mean ``μ_r``, the new tangent point is
+``p' = p ⊗ (1, μ_r)/sqrt(1+|μ_r|²)``; the chart change ``x' = g(−μ_r, x)`` is linearized at
+``x = μ_r`` (Jacobian ``J``), so ``Σ' = M Σ Mᵀ`` with ``M = blkdiag(J, I₃)`` and ``μ' = [0; μ_t]``.
+The component keeps its weight (mass); its normalizer is recomputed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..geometry import chart_change_jacobian, from_chart
+
+
+def recenter_arrays(
+    tangent: np.ndarray, mean: np.ndarray, cov: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Re-center batched components ``(K,4), (K,6), (K,6,6)``; returns the same shapes."""
+    mu_r = mean[:, :3]
+    new_tangent = from_chart(tangent, mu_r)
+    J = chart_change_jacobian(-mu_r, mu_r)  # (K,3,3)
+    M = np.zeros_like(cov)
+    M[:, :3, :3] = J
+    M[:, 3:, 3:] = np.eye(3)
+    new_cov = M @ cov @ np.swapaxes(M, 1, 2)
+    new_cov = 0.5 * (new_cov + np.swapaxes(new_cov, 1, 2))
+    new_mean = np.concatenate([np.zeros_like(mu_r), mean[:, 3:]], axis=1)
+    return new_tangent, new_mean, new_cov
+
+
+def recenter(m):
+    """Return a copy of the mixture ``m`` with all components re-centred."""
+    from .mixture import MPG
+
+    if len(m) == 0:
+        return m.copy()
+    t, mu, c = recenter_arrays(m.tangent, m.mean, m.cov)
+    return MPG(t, mu, c, m.log_weight.copy(), m.uniform_log_weight, m.box, dict(m.meta))
