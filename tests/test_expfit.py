@@ -10,10 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import click
 import numpy as np
 import pytest
-import typer
 from typer.testing import CliRunner
 
 from mpgpose.cli import fit_approx_cmd  # noqa: F401  (registers the command)
@@ -305,11 +303,8 @@ def test_fit_minimax_bad_args():
 
 
 def _invoke(args):
-    # With only this command registered typer makes it the root command; otherwise it is a
-    # sub-command of the group.
-    if isinstance(typer.main.get_command(app), click.Group):
-        args = ["fit-approx", *args]
-    return CliRunner().invoke(app, args)
+    # The app is always a command group (it has a root callback).
+    return CliRunner().invoke(app, ["fit-approx", *args])
 
 
 def test_cli_writes_minimax_file(tmp_path):

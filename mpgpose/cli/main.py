@@ -10,8 +10,13 @@ from __future__ import annotations
 import importlib
 import sys
 
+import typer
+
 from ..errors import MpgposeError
 from ._app import app
+
+# typer may vendor its own click; take the usage-error base class from what it raises.
+_UsageError = typer.BadParameter.__mro__[1]
 
 _COMMAND_MODULES = [
     "mpgpose.cli.engine_cmds",
@@ -24,15 +29,23 @@ for _name in _COMMAND_MODULES:
     importlib.import_module(_name)
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
+    """Run the CLI; user mistakes exit 2 with one line on stderr, never a traceback."""
     try:
-        app()
+        rv = app(args=argv, standalone_mode=False)
     except MpgposeError as exc:
         print(f"mpgpose: error: {exc}", file=sys.stderr)
         sys.exit(2)
-    except KeyboardInterrupt:
+    except _UsageError as exc:  # bad option values, unknown options, ...
+        where = exc.ctx.command_path if exc.ctx is not None else "mpgpose"
+        msg = " ".join(exc.format_message().split())
+        if msg:  # an empty message: bare `mpgpose`, whose help was just printed
+            print(f"mpgpose: error: {msg} (see '{where} --help')", file=sys.stderr)
+        sys.exit(2)
+    except (KeyboardInterrupt, typer.Abort):
         print("mpgpose: interrupted", file=sys.stderr)
         sys.exit(130)
+    sys.exit(rv if isinstance(rv, int) else 0)
 
 
 if __name__ == "__main__":
