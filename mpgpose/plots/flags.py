@@ -113,9 +113,9 @@ def view_box(
     """Automatic view: ``(centre (3,) camera frame, half-width (m), flag length (m))``.
 
     The box is a cube (equal axis scaling) around the 2nd–98th percentile range of the sample
-    positions (non-uniform samples where there are any), grown by one flag length and by the
-    mesh at the mode pose. Default flag length: half the mesh diameter with a mesh, else 30% of
-    the positions' extent, at least 1.5 cm.
+    positions (non-uniform samples where there are any), grown by one flag length on every
+    side and by the mesh at the mode pose, plus a 10% margin. Default flag length: 0.75 mesh
+    diameters with a mesh, else 30% of the positions' extent, at least 1.5 cm.
     """
     pts = []
     for s in sets:
@@ -130,16 +130,17 @@ def view_box(
     hi = np.max([p[1] for p in pts], axis=0)
     if length is None:
         if mesh is not None:
-            length = 0.5 * mesh.diameter()
+            length = 0.75 * mesh.diameter()
         else:
             length = max(0.3 * float(np.max(hi - lo)), 0.015)
+    lo, hi = lo - length, hi + length
     if mesh is not None:
         for s in sets:
             if s.mode_q is not None:
                 v = mesh.vertices @ quat_to_matrix(s.mode_q).T + s.mode_t
                 lo, hi = np.minimum(lo, v.min(0)), np.maximum(hi, v.max(0))
     centre = 0.5 * (lo + hi)
-    half = 0.5 * float(np.max(hi - lo)) + float(length)
+    half = 0.55 * float(np.max(hi - lo))
     return centre, half, float(length)
 
 
@@ -172,7 +173,7 @@ def draw_mesh_3d(ax, mesh: TexturedMesh, q_cam: np.ndarray, t_cam: np.ndarray) -
         faces = faces[:: int(np.ceil(len(faces) / _MAX_MESH_FACES))]
     v = mesh.vertices @ quat_to_matrix(q_cam).T + np.asarray(t_cam, float)
     pc = Poly3DCollection(
-        _display(v[faces]), facecolors=MESH_FACE, edgecolors=MESH_EDGE, linewidths=0.3, alpha=0.25
+        _display(v[faces]), facecolors=MESH_FACE, edgecolors=MESH_EDGE, linewidths=0.3, alpha=0.12
     )
     ax.add_collection3d(pc)
 

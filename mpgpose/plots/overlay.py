@@ -97,6 +97,71 @@ def project_flags(
     return uv_p, uv_f
 
 
+def _as_rgb(image: np.ndarray) -> np.ndarray:
+    img = np.asarray(image)
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    if img.ndim != 3 or img.shape[2] < 3:
+        raise InputError(f"expected an (H, W, 3) colour image, got {img.shape}", field="image")
+    return img[..., :3]
+
+
+def draw_overlay(
+    ax,
+    image: np.ndarray,
+    K: np.ndarray,
+    sets: Sequence[PoseSet],
+    *,
+    mesh: TexturedMesh | None = None,
+    n_faint: int = 5,
+    flag_length: float | None = None,
+    legend: bool = True,
+    draw_flags: bool = True,
+) -> None:
+    """Draw the frame, outlines and flags on a 2-D axes whose data coordinates become pixels.
+
+    Parameters as in :func:`overlay_figure`.
+    """
+    img = _as_rgb(image)
+    H, W = img.shape[:2]
+    K = np.asarray(K, float)
+    if K.shape != (3, 3):
+        raise InputError(f"intrinsics must be 3x3, got {K.shape}", field="K")
+    if flag_length is None:
+        flag_length = 0.75 * mesh.diameter() if mesh is not None else 0.05
+    ax.imshow(img, extent=(-0.5, W - 0.5, H - 0.5, -0.5), interpolation="nearest")
+    ax.set_xlim(-0.5, W - 0.5)
+    ax.set_ylim(H - 0.5, -0.5)
+    ax.set_axis_off()
+    handles = []
+    for i, s in enumerate(sets):
+        if mesh is not None:
+            idx = np.nonzero(s.component >= 0)[0][: max(int(n_faint), 0)]
+            for j in idx:
+                for c in outline(mesh, T_from_qt(s.q_cam[j], s.t_cam[j]), K, W, H):
+                    ax.plot(c[:, 0], c[:, 1], color=OUTLINE_COLOR, lw=0.8, alpha=0.35)
+        if draw_flags and len(s):
+            uv_p, uv_f = project_flags(K, s.q_cam, s.t_cam, flag_length)
+            a = sample_alpha(len(s))
+            halo = [patheffects.withStroke(linewidth=2.6, foreground="#202020", alpha=a)]
+            ax.add_collection(
+                LineCollection(uv_p, colors=pole_color(s.kind), lw=1.3, alpha=a, path_effects=halo)
+            )
+            ax.add_collection(
+                PolyCollection(
+                    uv_f, facecolors=pennant_color(i), edgecolors="#202020", lw=0.4, alpha=a
+                )
+            )
+        if mesh is not None and s.mode_q is not None:
+            for c in outline(mesh, T_from_qt(s.mode_q, s.mode_t), K, W, H):
+                ax.plot(c[:, 0], c[:, 1], color=OUTLINE_COLOR, lw=1.6, solid_joinstyle="round")
+        handles.append(Patch(facecolor=pennant_color(i), label=s.label or f"input {i + 1}"))
+    if mesh is not None:
+        handles.append(Line2D([], [], color=OUTLINE_COLOR, lw=1.6, label="outline at mode"))
+    if legend and handles:
+        ax.legend(handles=handles, loc="upper left", framealpha=0.8)
+
+
 def overlay_figure(
     image: np.ndarray,
     K: np.ndarray,
@@ -125,7 +190,7 @@ def overlay_figure(
     n_faint
         Sampled poses (the first non-uniform samples of each set) whose outline is drawn faint.
     flag_length
-        Pole length in metres; default half the mesh diameter, else 5 cm.
+        Pole length in metres; default 0.75 mesh diameters, else 5 cm.
     width_px, height_px
         Figure size; default the image size (then figure pixel = image pixel). Another size
         shows the whole frame scaled, aspect kept, letter-boxed in white.
@@ -139,55 +204,22 @@ def overlay_figure(
     Figure
         Axes ``fig.mpgpose_axes`` spans the figure; its data coordinates are image pixels.
     """
-    img = np.asarray(image)
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    if img.ndim != 3 or img.shape[2] < 3:
-        raise InputError(f"expected an (H, W, 3) colour image, got {img.shape}", field="image")
-    img = img[..., :3]
+    img = _as_rgb(image)
     H, W = img.shape[:2]
-    K = np.asarray(K, float)
-    if K.shape != (3, 3):
-        raise InputError(f"intrinsics must be 3x3, got {K.shape}", field="K")
     fig = new_figure(width_px or W, height_px or H)
-    if flag_length is None:
-        flag_length = 0.5 * mesh.diameter() if mesh is not None else 0.05
     with rc_context():
         ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
-        ax.imshow(img, extent=(-0.5, W - 0.5, H - 0.5, -0.5), interpolation="nearest")
-        ax.set_xlim(-0.5, W - 0.5)
-        ax.set_ylim(H - 0.5, -0.5)
-        ax.set_axis_off()
-        handles = []
-        for i, s in enumerate(sets):
-            if mesh is not None:
-                faint = s.component >= 0
-                idx = np.nonzero(faint)[0][: max(int(n_faint), 0)]
-                for j in idx:
-                    for c in outline(mesh, T_from_qt(s.q_cam[j], s.t_cam[j]), K, W, H):
-                        ax.plot(c[:, 0], c[:, 1], color=OUTLINE_COLOR, lw=0.8, alpha=0.35)
-            if draw_flags and len(s):
-                uv_p, uv_f = project_flags(K, s.q_cam, s.t_cam, flag_length)
-                a = sample_alpha(len(s))
-                halo = [patheffects.withStroke(linewidth=2.6, foreground="#202020", alpha=a)]
-                ax.add_collection(
-                    LineCollection(
-                        uv_p, colors=pole_color(s.kind), lw=1.3, alpha=a, path_effects=halo
-                    )
-                )
-                ax.add_collection(
-                    PolyCollection(
-                        uv_f, facecolors=pennant_color(i), edgecolors="#202020", lw=0.4, alpha=a
-                    )
-                )
-            if mesh is not None and s.mode_q is not None:
-                for c in outline(mesh, T_from_qt(s.mode_q, s.mode_t), K, W, H):
-                    ax.plot(c[:, 0], c[:, 1], color=OUTLINE_COLOR, lw=1.6, solid_joinstyle="round")
-            handles.append(Patch(facecolor=pennant_color(i), label=s.label or f"input {i + 1}"))
-        if mesh is not None:
-            handles.append(Line2D([], [], color=OUTLINE_COLOR, lw=1.6, label="outline at mode"))
-        if legend and handles:
-            ax.legend(handles=handles, loc="upper left", framealpha=0.8)
+        draw_overlay(
+            ax,
+            img,
+            K,
+            sets,
+            mesh=mesh,
+            n_faint=n_faint,
+            flag_length=flag_length,
+            legend=legend,
+            draw_flags=draw_flags,
+        )
         fig.mpgpose_axes = ax
     return fig
 
