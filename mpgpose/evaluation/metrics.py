@@ -163,14 +163,15 @@ def symmetry_transformations(
 
 # ---------------------------------------------------------------------- basic errors
 def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> np.ndarray:
-    """Geodesic angle (degrees, [0, 180]) of ``R_estᵀ R_gt``; ``(..., 3, 3)`` broadcast.
+    """Geodesic angle θ (degrees, [0, 180]) of ``R_estᵀ R_gt``; ``(..., 3, 3)`` broadcast.
 
-    ``arccos((trace − 1) / 2)`` with the cosine clipped to [−1, 1].
+    Computed as ``θ = 2 arcsin(‖R_est − R_gt‖_F / (2√2))`` (equal to
+    ``arccos((trace(R_estᵀ R_gt) − 1) / 2)`` for rotations, but accurate near 0 too).
     """
     R_est = np.asarray(R_est, dtype=float)
     R_gt = np.asarray(R_gt, dtype=float)
-    tr = np.einsum("...ij,...ij->...", R_est, R_gt)  # trace(R_estᵀ R_gt)
-    return np.degrees(np.arccos(np.clip(0.5 * (tr - 1.0), -1.0, 1.0)))
+    f = np.linalg.norm(R_est - R_gt, axis=(-2, -1)) / (2.0 * np.sqrt(2.0))
+    return np.degrees(2.0 * np.arcsin(np.clip(f, 0.0, 1.0)))
 
 
 def translation_error(t_est: np.ndarray, t_gt: np.ndarray) -> np.ndarray:
@@ -262,7 +263,9 @@ def mspd(R_est, t_est, R_gt, t_gt, K, pts: np.ndarray, R_sym=None, t_sym=None) -
 
 def symmetric_rotation_error_deg(R_est, R_gt, R_sym) -> float:
     """Smallest geodesic angle (degrees) between ``R_est`` and any ``R_gt R_s``."""
-    return float(np.min(rotation_error_deg(np.asarray(R_est)[None], np.asarray(R_gt)[None] @ R_sym)))
+    return float(
+        np.min(rotation_error_deg(np.asarray(R_est)[None], np.asarray(R_gt)[None] @ R_sym))
+    )
 
 
 # ---------------------------------------------------------------------- recalls

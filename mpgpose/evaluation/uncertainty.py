@@ -1,4 +1,4 @@
-"""Scoring a pose mixture against the ground truth: NLL, highest-density-region coverage, calibration.
+"""Scoring a pose mixture against the GT: NLL, highest-density-region coverage, calibration.
 
 Densities are those of :meth:`mpgpose.mpg.mixture.MPG.log_pdf`: with respect to ``dS dt``
 (``dS`` the invariant measure on SO(3) with total volume π², ``dt`` Lebesgue in metres³), so an
@@ -69,9 +69,7 @@ def symmetrized_log_pdf(
     for s in range(0, S, chunk):  # (q,t)∘(q_s,t_s) = (q q_s, R(q) t_s + t)
         qs = qmul(q[:, None, :], q_sym[None, s : s + chunk])
         ts = rotate(q[:, None, :], np.asarray(t_sym)[None, s : s + chunk]) + t[:, None, :]
-        out[:, s : s + chunk] = mixture.log_pdf(qs.reshape(-1, 4), ts.reshape(-1, 3)).reshape(
-            n, -1
-        )
+        out[:, s : s + chunk] = mixture.log_pdf(qs.reshape(-1, 4), ts.reshape(-1, 3)).reshape(n, -1)
     return logsumexp(out, axis=1) - np.log(S)
 
 

@@ -1,0 +1,811 @@
+"""``mpgpose evaluate``: score an ``estimate`` output against a BOP dataset's ground truth.
+
+Reads the output layout of :mod:`mpgpose.io.dataset` (``OUT/status.json``, ``OUT/results.csv``,
+``OUT/frames/SSSSSS_IIIIII/obj_OOOOOO.{mixture.json,matches.npz}``), the dataset's
+``scene_gt.json`` / ``scene_camera.json`` / depth images, and the object models (mesh +
+``models_info.json``), and produces one row per (method, GT instance) plus per-object and overall
+summaries. Methods: ``mpgpose`` (the mode pose of ``results.csv``, or of the mixture's heaviest
+component when ``results.csv`` has no row), and the baselines ``pnp`` and ``kabsch_icp``
+(:mod:`.baselines`) on the same matches. The full definitions are in ``docs/evaluation.md``.
+
+Which instances count: every GT instance, in every frame listed in ``status.json`` (done *and*
+failed; without a status file, every frame folder holding ``done.json``), of every object the run
+estimated (the objects named in ``status.json`` or by a mixture file / results row). An instance
+without an estimate has NaN errors and counts as wrong in every recall (BOP convention). With
+several instances of one object in a frame, the estimate is assigned to the instance with the
+smallest MSSD.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..geometry import from_chart, matrix_to_quat, quat_to_matrix
+from ..io.atomic import write_text_atomic
+from ..io.bop import image_path, read_depth, read_scene_camera, read_scene_gt
+from ..io.dataset import RESULTS_CSV, STATUS_JSON, SUMMARY_JSON, list_scenes, object_stem
+from ..io.mixture_files import load_mixture
+from . import metrics as M
+from .baselines import kabsch_icp, load_matches, pnp_ransac, sample_surface
+from .uncertainty import COVERAGE_LEVELS, NOMINAL_LEVELS, calibration_curve, hdr_coverage, nll
+
+FORMAT = "mpgpose.evaluation/1"
+METHODS = ("mpgpose", "pnp", "kabsch_icp")
+MM = 1000.0
+
+#: Per-row columns of the CSV (and of ``report["rows"]``), in order.
+ROW_COLUMNS = [
+    "method",
+    "scene_id",
+    "im_id",
+    "obj_id",
+    "gt_index",
+    "estimated",
+    "rot_err_deg",
+    "rot_err_sym_deg",
+    "trans_err_mm",
+    "add_mm",
+    "adds_mm",
+    "mssd_mm",
+    "mspd_px",
+    "diameter_mm",
+    "mspd_scale",
+    "correct_mssd_0.1d",
+    "time_s",
+    "features_s",
+    "reasoning_s",
+    "nll",
+    "log_density_gt",
+    "hdr_50",
+    "hdr_90",
+    "hdr_95",
+    "n_matches",
+    "n_inliers",
+]
+
+
+# ---------------------------------------------------------------------- inputs
+@dataclass
+class _Model:
+    obj_id: int
+    points: M.ModelPoints
+    R_sym: np.ndarray
+    t_sym: np.ndarray
+    surface: tuple[np.ndarray, np.ndarray]
+    has_symmetry: bool
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise InputError(
+            f"not valid JSON: {exc.msg} at line {exc.lineno}", file=str(path)
+        ) from None
+    if not isinstance(d, dict):
+        raise InputError("expected a JSON object at top level", file=str(path))
+    return d
+
+
+def read_results_csv(path: str | Path) -> dict[tuple[int, int, int], tuple]:
+    """BOP results CSV -> ``{(scene_id, im_id, obj_id): (score, R (3,3), t (3,) m, time_s)}``.
+
+    Where one object has several rows in a frame, the highest score wins. ``t`` is converted
+    from mm. Errors name the file, line and column.
+    """
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows:
+        raise InputError(
+            "empty file: expected header scene_id,im_id,obj_id,score,R,t,time", file=str(path)
+        )
+    header = [c.strip() for c in rows[0]]
+    need = ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
+    if any(c not in header for c in need):
+        raise InputError(f"header must hold {','.join(need)}", file=str(path), field="line 1")
+    col = {c: header.index(c) for c in need}
+    out: dict[tuple[int, int, int], tuple] = {}
+    for ln, cells in enumerate(rows[1:], start=2):
+        if not cells or not any(c.strip() for c in cells):
+            continue
+        where = f"line {ln}"
+        if len(cells) != len(header):
+            raise InputError(
+                f"expected {len(header)} columns, got {len(cells)}", file=str(path), field=where
+            )
+        try:
+            key = tuple(int(cells[col[c]]) for c in ("scene_id", "im_id", "obj_id"))
+            score = float(cells[col["score"]])
+            R = np.array(cells[col["R"]].split(), dtype=float)
+            t = np.array(cells[col["t"]].split(), dtype=float) / MM
+            tm = float(cells[col["time"]])
+        except ValueError as exc:
+            raise InputError(f"not a number: {exc}", file=str(path), field=where) from None
+        if R.size != 9 or t.size != 3:
+            raise InputError("R needs 9 numbers and t 3", file=str(path), field=where)
+        if key not in out or score > out[key][0]:
+            out[key] = (score, R.reshape(3, 3), t, tm)
+    return out
+
+
+def _frames_of_run(out: Path) -> tuple[list[tuple[int, int, str]], set[int]]:
+    """``[(scene_id, im_id, status)]`` and the object ids named in ``status.json``."""
+    status_path = out / STATUS_JSON
+    objs: set[int] = set()
+    frames: list[tuple[int, int, str]] = []
+    if status_path.is_file():
+        doc = _read_json(status_path)
+        lst = doc.get("frames")
+        if not isinstance(lst, list):
+            raise InputError("expected a list", file=str(status_path), field="frames")
+        for i, f in enumerate(lst):
+            try:
+                frames.append((int(f["scene_id"]), int(f["im_id"]), str(f.get("status", "done"))))
+                objs.update(int(o) for o in f.get("objects", []) or [])
+            except (KeyError, TypeError, ValueError):
+                raise InputError(
+                    "needs integer scene_id and im_id", file=str(status_path), field=f"frames[{i}]"
+                ) from None
+        return frames, objs
+    fdir = out / "frames"
+    if not fdir.is_dir():
+        raise InputError(
+            "not an estimate output: no status.json and no frames/ folder", file=str(out)
+        )
+    for d in sorted(fdir.iterdir()):
+        parts = d.name.split("_")
+        if d.is_dir() and len(parts) == 2 and all(p.isdigit() for p in parts):
+            if (d / "done.json").is_file():
+                frames.append((int(parts[0]), int(parts[1]), "done"))
+    return frames, objs
+
+
+def infer_models_dir(out: Path, dataset: Path) -> Path | None:
+    """A BOP ``models/`` folder near the dataset or named in ``summary.json``, or None."""
+
+    def is_models(p: Path) -> bool:
+        return p.is_dir() and any(p.glob("obj_*.ply"))
+
+    cands: list[Path] = []
+    sp = out / SUMMARY_JSON
+    if sp.is_file():
+        try:
+            s = json.loads(sp.read_text(encoding="utf-8"))
+        except json.JSONDecodeError:
+            s = {}
+        settings = s.get("settings", {}) if isinstance(s, dict) else {}
+        for key in ("models", "model"):
+            v = settings.get(key) if isinstance(settings, dict) else None
+            if isinstance(v, str):
+                p = Path(v)
+                cands += [p, p.parent, p.parent.parent]  # models/, models/obj.ply, taught/obj
+    d = dataset.resolve()
+    cands += [d / "models", d.parent / "models", d.parent.parent / "models"]
+    for p in cands:
+        if is_models(p):
+            return p
+    return None
+
+
+def _load_models(
+    models_dir: Path, obj_ids: list[int], max_points: int, seed: int, max_sym_disc_step: float
+) -> dict[int, _Model]:
+    from ..objects.info import compute_model_info
+    from ..objects.mesh import load_mesh
+    from ..objects.model import find_models
+
+    out = {}
+    for src in find_models(models_dir, obj_ids):
+        mesh = load_mesh(src.mesh_path, unit=src.unit)
+        info = src.info or compute_model_info(mesh)
+        pts = M.model_points(mesh.vertices, max_points, seed, diameter=info.diameter)
+        R_sym, t_sym = M.symmetry_transformations(info, max_sym_disc_step)
+        surf = sample_surface(mesh.vertices, mesh.faces, 5000, np.random.default_rng(seed))
+        out[src.obj_id] = _Model(src.obj_id, pts, R_sym, t_sym, surf, len(R_sym) > 1)
+    return out
+
+
+def _image_width(scene_dir: Path, K: np.ndarray) -> float:
+    import cv2
+
+    for kind in ("rgb", "gray", "left"):
+        d = scene_dir / kind
+        if d.is_dir():
+            for p in sorted(d.iterdir()):
+                img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+                if img is not None:
+                    return float(img.shape[1])
+    return float(round(2.0 * K[0, 2] + 1.0))  # principal point at the centre
+
+
+# ---------------------------------------------------------------------- scoring
+def _pose_errors(R, t, gt, model: _Model, K) -> dict:
+    Rg, tg = gt.R_cam_obj, gt.t_cam_obj
+    d = model.points.diameter
+    ms = M.mssd(R, t, Rg, tg, model.points.extreme, model.R_sym, model.t_sym)
+    return {
+        "rot_err_deg": float(M.rotation_error_deg(R, Rg)),
+        "rot_err_sym_deg": M.symmetric_rotation_error_deg(R, Rg, model.R_sym),
+        "trans_err_mm": float(M.translation_error(t, tg)) * MM,
+        "add_mm": M.add(R, t, Rg, tg, model.points.pts) * MM,
+        "adds_mm": M.adds(R, t, Rg, tg, model.points.pts) * MM,
+        "mssd_mm": ms * MM,
+        "mspd_px": M.mspd(R, t, Rg, tg, K, model.points.extreme, model.R_sym, model.t_sym),
+        "correct_mssd_0.1d": bool(ms < 0.1 * d),
+        "_mssd_m": ms,
+    }
+
+
+def _empty_row(method, sid, iid, gt_index, obj_id, model: _Model, mspd_scale) -> dict:
+    row = {c: math.nan for c in ROW_COLUMNS}
+    row.update(
+        method=method,
+        scene_id=sid,
+        im_id=iid,
+        obj_id=obj_id,
+        gt_index=gt_index,
+        estimated=False,
+        diameter_mm=model.points.diameter * MM,
+        mspd_scale=mspd_scale,
+    )
+    row["correct_mssd_0.1d"] = False
+    for k in ("hdr_50", "hdr_90", "hdr_95"):
+        row[k] = None
+    return row
+
+
+def _assign(method, sid, iid, obj_id, gts, model, K, mspd_scale, R, t, extra) -> list[dict]:
+    """One row per GT instance of ``obj_id``; the estimate goes to the lowest-MSSD instance."""
+    rows = [_empty_row(method, sid, iid, gi, obj_id, model, mspd_scale) for gi, _ in gts]
+    for r in rows:
+        r.update({k: v for k, v in extra.items() if k in ("features_s", "reasoning_s", "time_s")})
+    if R is None or not np.all(np.isfinite(R)) or not np.all(np.isfinite(t)):
+        return rows
+    errs = [_pose_errors(R, t, g, model, K) for _, g in gts]
+    best = int(np.argmin([e["_mssd_m"] for e in errs]))
+    e = errs[best]
+    e.pop("_mssd_m")
+    rows[best].update(e, estimated=True)
+    rows[best].update(extra)
+    return rows
+
+
+def _mixture_mode(mix) -> tuple[np.ndarray, np.ndarray] | None:
+    if len(mix) == 0:
+        return None
+    k = int(np.argmax(mix.log_weight))
+    q = from_chart(mix.tangent[k], mix.mean[k, :3])
+    return quat_to_matrix(q), mix.mean[k, 3:].copy()
+
+
+def evaluate_run(
+    out: str | Path,
+    dataset: str | Path,
+    models: str | Path | None = None,
+    *,
+    baselines: bool = True,
+    n_samples: int = 1000,
+    seed: int = 0,
+    max_points: int = 2000,
+    max_sym_disc_step: float = M.MAX_SYM_DISC_STEP,
+    log=None,
+) -> dict:
+    """Score an ``estimate`` output folder against a BOP dataset.
+
+    Parameters
+    ----------
+    out : path
+        The ``mpgpose estimate`` output folder (layout in ``docs/outputs.md``).
+    dataset : path
+        BOP scene folder or split folder (as given to ``estimate``).
+    models : path, optional
+        BOP ``models/`` folder (meshes in mm + ``models_info.json``); inferred when omitted
+        (:func:`infer_models_dir`), an :class:`InputError` if that fails.
+    baselines : bool
+        Also run ``pnp`` and ``kabsch_icp`` on the saved matches.
+    n_samples : int
+        Samples per mixture for the HDR thresholds.
+    seed : int
+        Base seed: each (scene, image, object) draws from ``default_rng([seed, scene, im, obj,
+        method])``, so results do not depend on the order of evaluation.
+    max_points : int
+        Cap of the random model-point subset (the convex hull is always added; see
+        :mod:`.metrics`).
+    max_sym_disc_step : float
+        Discretization of continuous symmetries (BOP: 0.01).
+    log : callable, optional
+        Progress messages (one string per frame).
+
+    Returns
+    -------
+    dict
+        ``format``, ``settings``, ``rows`` (one per method and GT instance, keys
+        :data:`ROW_COLUMNS`), ``summary`` {method: metrics}, ``per_object`` {method: {obj_id:
+        metrics}}, ``calibration`` (nominal levels, empirical coverage, stderr, n).
+    """
+    out, dataset = Path(out), Path(dataset)
+    if not out.is_dir():
+        raise InputError("estimate output folder not found", file=str(out))
+    if n_samples < 10:
+        raise InputError(f"need at least 10 samples, got {n_samples}", field="--samples")
+    frames, status_objs = _frames_of_run(out)
+    if not frames:
+        raise InputError(
+            "no frames to evaluate (status.json lists none, no done.json found)", file=str(out)
+        )
+    results = read_results_csv(out / RESULTS_CSV) if (out / RESULTS_CSV).is_file() else {}
+    run_objs = set(status_objs) | {k[2] for k in results}
+    for sid, iid, _ in frames:
+        fd = object_stem(out, sid, iid, 0).parent
+        if fd.is_dir():
+            for p in fd.glob("obj_*.mixture.json"):
+                run_objs.add(int(p.name[4:10]))
+    if not run_objs:
+        raise InputError(
+            "the run names no objects (status.json objects, mixtures, results.csv)", file=str(out)
+        )
+    scenes = {s.scene_id: s.path for s in list_scenes(dataset)}
+    models_dir = Path(models) if models is not None else infer_models_dir(out, dataset)
+    if models_dir is None:
+        raise InputError(
+            "cannot infer the models folder from the dataset or summary.json: pass --models",
+            file=str(dataset),
+        )
+    objs = sorted(run_objs)
+    model = _load_models(models_dir, objs, max_points, seed, max_sym_disc_step)
+    methods = list(METHODS) if baselines else ["mpgpose"]
+    rows: list[dict] = []
+    inside_all: list[np.ndarray] = []
+    cache: dict[int, tuple] = {}
+    for n_frame, (sid, iid, status) in enumerate(frames):
+        if sid not in scenes:
+            raise InputError(
+                f"scene {sid} of the run is not in the dataset (have {sorted(scenes)})",
+                file=str(dataset),
+            )
+        sdir = scenes[sid]
+        if sid not in cache:
+            cams = read_scene_camera(sdir / "scene_camera.json")
+            gt_all = read_scene_gt(sdir / "scene_gt.json")
+            first = cams[min(cams)].K if cams else np.eye(3)
+            cache[sid] = (cams, gt_all, _image_width(sdir, first))
+        cams, gt_all, width = cache[sid]
+        if iid not in gt_all or iid not in cams:
+            raise InputError(
+                f"image {iid} of the run has no ground truth / camera",
+                file=str(sdir / "scene_gt.json"),
+                field=str(iid),
+            )
+        K = cams[iid].K
+        mspd_scale = 640.0 / width
+        depth = None
+        depth_loaded = False
+        for oid in objs:
+            gts = [(gi, g) for gi, g in enumerate(gt_all[iid]) if g.obj_id == oid]
+            if not gts:
+                continue
+            mdl = model[oid]
+            stem = object_stem(out, sid, iid, oid)
+            # ---- mpgpose
+            mix = None
+            mp = Path(str(stem) + ".mixture.json")
+            if mp.is_file():
+                mix = load_mixture(mp)
+            R = t = None
+            extra: dict = {"features_s": math.nan, "reasoning_s": math.nan, "time_s": math.nan}
+            if (sid, iid, oid) in results:
+                _, R, t, tm = results[(sid, iid, oid)]
+                extra["time_s"] = tm
+            elif mix is not None:
+                mode = _mixture_mode(mix)
+                if mode is not None:
+                    R, t = mode
+            if mix is not None:
+                tim = mix.meta.get("timings", {}) if isinstance(mix.meta, dict) else {}
+                if isinstance(tim, dict):
+                    for k in ("features_s", "reasoning_s"):
+                        v = tim.get(k)
+                        if isinstance(v, int | float):
+                            extra[k] = float(v)
+            prow = _assign("mpgpose", sid, iid, oid, gts, mdl, K, mspd_scale, R, t, extra)
+            if mix is not None:
+                q_gt = np.stack([matrix_to_quat(g.R_cam_obj) for _, g in gts])
+                t_gt = np.stack([g.t_cam_obj for _, g in gts])
+                rng = np.random.default_rng([seed, sid, iid, oid, 0])
+                Rs, ts = (mdl.R_sym, mdl.t_sym) if mdl.has_symmetry else (None, None)
+                inside, ld, _ = hdr_coverage(
+                    mix, q_gt, t_gt, NOMINAL_LEVELS, n_samples, rng, Rs, ts
+                )
+                nl = nll(mix, q_gt, t_gt, Rs, ts)
+                for j, r in enumerate(prow):
+                    r["nll"] = float(nl[j])
+                    r["log_density_gt"] = float(ld[j])
+                    for lev in COVERAGE_LEVELS:
+                        r[f"hdr_{round(lev * 100)}"] = bool(
+                            inside[j, int(np.argmin(np.abs(NOMINAL_LEVELS - lev)))]
+                        )
+                    inside_all.append(inside[j])
+            rows += prow
+            # ---- baselines
+            if not baselines:
+                continue
+            mt = Path(str(stem) + ".matches.npz")
+            matches = load_matches(mt) if mt.is_file() else None
+            for mi, method in enumerate(methods[1:], start=1):
+                R = t = None
+                extra = {"time_s": math.nan}
+                if matches is not None:
+                    rng = np.random.default_rng([seed, sid, iid, oid, mi])
+                    if method == "pnp":
+                        res = pnp_ransac(matches.uv, matches.p_obj, matches.K, rng)
+                    else:
+                        if not depth_loaded:
+                            depth_loaded = True
+                            dp = image_path(sdir, "depth", iid)
+                            if dp.is_file():
+                                depth = read_depth(dp, cams[iid].depth_scale)
+                        res = kabsch_icp(matches, rng, mdl.surface, mdl.points.diameter, depth)
+                    extra = {
+                        "time_s": res.time_s,
+                        "n_matches": res.info.get("n_matches", 0),
+                        "n_inliers": res.info.get("n_inliers", 0),
+                    }
+                    if res.success:
+                        R, t = res.R, res.t
+                rows += _assign(method, sid, iid, oid, gts, mdl, K, mspd_scale, R, t, extra)
+        if log is not None:
+            log(f"[{n_frame + 1}/{len(frames)}] scene {sid} image {iid} ({status})")
+    inside_all_arr = (
+        np.stack(inside_all) if inside_all else np.zeros((0, len(NOMINAL_LEVELS)), bool)
+    )
+    calib = calibration_curve(inside_all_arr, NOMINAL_LEVELS)
+    summary = {m: summarize([r for r in rows if r["method"] == m], m) for m in methods}
+    if "mpgpose" in summary and calib["n"]:
+        summary["mpgpose"]["calibration_max_abs_dev"] = float(
+            np.max(np.abs(calib["empirical"] - calib["nominal"]))
+        )
+    per_object = {
+        m: {
+            str(o): summarize([r for r in rows if r["method"] == m and r["obj_id"] == o], m)
+            for o in objs
+        }
+        for m in methods
+    }
+    return {
+        "format": FORMAT,
+        "settings": {
+            "out": str(out),
+            "dataset": str(dataset),
+            "models": str(models_dir),
+            "baselines": bool(baselines),
+            "samples": int(n_samples),
+            "seed": int(seed),
+            "max_points": int(max_points),
+            "max_sym_disc_step": float(max_sym_disc_step),
+            "objects": objs,
+            "frames": len(frames),
+        },
+        "methods": methods,
+        "summary": summary,
+        "per_object": per_object,
+        "calibration": {
+            k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in calib.items()
+        },
+        "rows": rows,
+    }
+
+
+def _stat(vals, fn) -> float:
+    a = np.asarray([v for v in vals if v is not None], dtype=float)
+    a = a[np.isfinite(a)]
+    return float(fn(a)) if a.size else math.nan
+
+
+def summarize(rows: list[dict], method: str) -> dict:
+    """Metrics over a set of rows of one method (see docs/evaluation.md for every key).
+
+    Errors (means, medians) are over estimated instances; recalls are over all GT instances
+    (missing = wrong). Times are per frame: the sum of the method's per-object times of a
+    frame (mpgpose: ``features_s`` is taken once per frame as the maximum over its objects, as
+    feature extraction is shared, ``reasoning_s`` summed).
+    """
+    n = len(rows)
+    est = [r for r in rows if r["estimated"]]
+    s: dict = {"n_gt": n, "n_estimated": len(est)}
+    for k in (
+        "rot_err_deg",
+        "rot_err_sym_deg",
+        "trans_err_mm",
+        "add_mm",
+        "adds_mm",
+        "mssd_mm",
+        "mspd_px",
+    ):
+        vals = [r[k] for r in est]
+        s[f"{k}_mean"] = _stat(vals, np.mean)
+        s[f"{k}_median"] = _stat(vals, np.median)
+    mssd_m = np.array([r["mssd_mm"] / MM for r in rows], dtype=float)
+    diam = np.array([r["diameter_mm"] / MM for r in rows], dtype=float)
+    mspd = np.array([r["mspd_px"] for r in rows], dtype=float)
+    scale = np.array([r["mspd_scale"] for r in rows], dtype=float)
+    rec_mssd = (
+        M.recalls(mssd_m, M.MSSD_THRESHOLDS[None] * diam[:, None]) if n else np.full(10, math.nan)
+    )
+    rec_mspd = (
+        M.recalls(mspd, M.MSPD_THRESHOLDS_PX[None] * scale[:, None]) if n else np.full(10, math.nan)
+    )
+    s["recall_mssd"] = float(np.mean(rec_mssd))
+    s["recall_mspd"] = float(np.mean(rec_mspd))
+    s["ar_mssd_mspd"] = 0.5 * (s["recall_mssd"] + s["recall_mspd"])
+    s["recall_mssd_0.1d"] = float(rec_mssd[1])
+    s["recall_mssd_per_threshold"] = [float(x) for x in rec_mssd]
+    s["recall_mspd_per_threshold"] = [float(x) for x in rec_mspd]
+    for k in ("add", "adds"):
+        e = np.array([r[f"{k}_mm"] / MM for r in rows], dtype=float)
+        s[f"recall_{k}_0.1d"] = float(M.recalls(e, (0.1 * diam)[:, None])[0]) if n else math.nan
+    # times per frame
+    frames: dict[tuple[int, int], list[dict]] = {}
+    for r in rows:
+        frames.setdefault((r["scene_id"], r["im_id"]), []).append(r)
+    if method == "mpgpose":
+        f_s = [_stat([r["features_s"] for r in fr], np.max) for fr in frames.values()]
+        r_s = [_stat([r["reasoning_s"] for r in fr], np.sum) for fr in frames.values()]
+        img = [_stat([r["time_s"] for r in fr], np.max) for fr in frames.values()]
+        s["features_s_per_frame"] = _stat(f_s, np.mean)
+        s["reasoning_s_per_frame"] = _stat(r_s, np.mean)
+        s["time_s_per_frame"] = (
+            s["features_s_per_frame"] + s["reasoning_s_per_frame"]
+            if np.isfinite(s["features_s_per_frame"])
+            else _stat(img, np.mean)
+        )
+        have = [r for r in rows if r["nll"] is not None and np.isfinite(r["nll"])]
+        s["n_mixtures"] = sum(1 for r in rows if r["hdr_50"] is not None)
+        s["nll_mean"] = _stat([r["nll"] for r in have], np.mean)
+        s["nll_median"] = _stat([r["nll"] for r in have], np.median)
+        for lev in COVERAGE_LEVELS:
+            k = f"hdr_{round(lev * 100)}"
+            v = [r[k] for r in rows if r[k] is not None]
+            s[f"coverage_{round(lev * 100)}"] = float(np.mean(v)) if v else math.nan
+    else:
+        per = [_stat([r["time_s"] for r in fr], np.sum) for fr in frames.values()]
+        s["time_s_per_frame"] = _stat(per, np.mean)
+    return s
+
+
+# ---------------------------------------------------------------------- thresholds
+@dataclass(frozen=True)
+class Threshold:
+    """A CI bound: ``summary[method][metric]`` must be ``<= value`` (max) or ``>= value`` (min)."""
+
+    method: str
+    metric: str
+    bound: str
+    value: float
+    measured: float
+    comment: str
+
+
+def load_thresholds(path: str | Path) -> list[Threshold]:
+    """Read a thresholds YAML file (format in docs/evaluation.md).
+
+    ``{method: {metric: {max|min: v, measured: v, comment: text}}}``; exactly one of
+    ``max``/``min``, ``measured`` a number and ``comment`` a non-empty string are required.
+    """
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError("thresholds file not found", file=str(path))
+    try:
+        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise InputError(f"invalid YAML: {' '.join(str(exc).split())}", file=str(path)) from None
+    if not isinstance(doc, dict) or not doc:
+        raise InputError("expected a mapping {method: {metric: {max|min: v, ...}}}", file=str(path))
+    out = []
+    for method, mets in doc.items():
+        if method not in METHODS:
+            raise InputError(
+                f"unknown method (expected one of {', '.join(METHODS)})",
+                file=str(path),
+                field=str(method),
+            )
+        if not isinstance(mets, dict):
+            raise InputError("expected a mapping of metrics", file=str(path), field=str(method))
+        for metric, spec in mets.items():
+            f = f"{method}.{metric}"
+            if not isinstance(spec, dict):
+                raise InputError(
+                    "expected {max|min: v, measured: v, comment: text}", file=str(path), field=f
+                )
+            unknown = set(spec) - {"max", "min", "measured", "comment"}
+            if unknown:
+                raise InputError(f"unknown key(s) {sorted(unknown)}", file=str(path), field=f)
+            bounds = [b for b in ("max", "min") if b in spec]
+            if len(bounds) != 1:
+                raise InputError("needs exactly one of max, min", file=str(path), field=f)
+            b = bounds[0]
+            for k in (b, "measured"):
+                v = spec.get(k)
+                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                    raise InputError("expected a finite number", file=str(path), field=f"{f}.{k}")
+            c = spec.get("comment")
+            if not isinstance(c, str) or not c.strip():
+                raise InputError(
+                    "needs a comment saying when and how it was measured",
+                    file=str(path),
+                    field=f"{f}.comment",
+                )
+            out.append(
+                Threshold(
+                    str(method), str(metric), b, float(spec[b]), float(spec["measured"]), c.strip()
+                )
+            )
+    return out
+
+
+def check_thresholds(report: dict, thresholds: list[Threshold], file: str | None = None):
+    """Compare the report's overall summary with CI bounds.
+
+    Returns a list of dicts (method, metric, bound, threshold, value, measured, ok); a NaN value
+    (nothing estimated, no mixture) fails. A method or metric missing from the report is an
+    :class:`InputError` (a threshold on baselines needs ``--baselines``).
+    """
+    out = []
+    for th in thresholds:
+        summ = report["summary"].get(th.method)
+        f = f"{th.method}.{th.metric}"
+        if summ is None:
+            raise InputError("method not in this evaluation (baselines off?)", file=file, field=f)
+        if th.metric not in summ or not isinstance(summ[th.metric], int | float):
+            avail = sorted(k for k, v in summ.items() if isinstance(v, int | float))
+            raise InputError(f"unknown metric (available: {', '.join(avail)})", file=file, field=f)
+        v = float(summ[th.metric])
+        ok = math.isfinite(v) and (v <= th.value if th.bound == "max" else v >= th.value)
+        out.append(
+            {
+                "method": th.method,
+                "metric": th.metric,
+                "bound": th.bound,
+                "threshold": th.value,
+                "value": v,
+                "measured": th.measured,
+                "ok": ok,
+            }
+        )
+    return out
+
+
+# ---------------------------------------------------------------------- output
+def _clean(v):
+    if isinstance(v, dict):
+        return {str(k): _clean(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_clean(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _clean(v.tolist())
+    if isinstance(v, np.bool_ | bool):
+        return bool(v)
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, float | np.floating):
+        return float(v) if math.isfinite(v) else None
+    return v
+
+
+def write_json(report: dict, path: str | Path) -> None:
+    """Write the report as strict JSON (NaN/inf become ``null``), atomically."""
+    write_text_atomic(path, json.dumps(_clean(report), indent=1, allow_nan=False) + "\n")
+
+
+def _cell(v) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool | np.bool_):
+        return "1" if v else "0"
+    if isinstance(v, float):
+        return "" if not math.isfinite(v) else repr(v)
+    return str(v)
+
+
+def write_csv(report: dict, path: str | Path) -> None:
+    """One line per (method, GT instance), columns :data:`ROW_COLUMNS`; empty cell = NaN."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(ROW_COLUMNS)
+    for r in report["rows"]:
+        w.writerow([_cell(r.get(c)) for c in ROW_COLUMNS])
+    write_text_atomic(path, buf.getvalue())
+
+
+def _fmt(v, nd=3) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    if isinstance(v, int):
+        return str(v)
+    return f"{v:.{nd}g}" if abs(v) >= 1000 else f"{v:.{nd}f}"
+
+
+def aligned(header: list[str], rows: list[list[str]]) -> str:
+    """Plain text table: left-aligned first column, right-aligned others."""
+    cols = [header] + rows
+    wid = [max(len(r[i]) for r in cols) for i in range(len(header))]
+    lines = []
+    for j, r in enumerate(cols):
+        cells = [r[0].ljust(wid[0])] + [c.rjust(wid[i]) for i, c in enumerate(r) if i]
+        lines.append("  ".join(cells).rstrip())
+        if j == 0:
+            lines.append("  ".join("-" * x for x in wid))
+    return "\n".join(lines)
+
+
+def summary_table(report: dict) -> str:
+    """The overall summary per method as aligned text (medians; recalls; time per frame)."""
+    cols = [
+        ("n_gt", "n_gt", 0),
+        ("n_estimated", "n_est", 0),
+        ("rot_err_deg_median", "rot°med", 2),
+        ("trans_err_mm_median", "t_mm_med", 2),
+        ("adds_mm_median", "ADDS_mm", 2),
+        ("mssd_mm_median", "MSSD_mm", 2),
+        ("mspd_px_median", "MSPD_px", 2),
+        ("recall_mssd", "AR_MSSD", 3),
+        ("recall_mspd", "AR_MSPD", 3),
+        ("recall_mssd_0.1d", "R@MSSD.1d", 3),
+        ("time_s_per_frame", "s/frame", 3),
+        ("features_s_per_frame", "feat_s", 3),
+        ("reasoning_s_per_frame", "reas_s", 3),
+        ("nll_median", "NLLmed", 2),
+        ("coverage_50", "cov50", 2),
+        ("coverage_90", "cov90", 2),
+        ("coverage_95", "cov95", 2),
+    ]
+    rows = []
+    for m in report["methods"]:
+        s = report["summary"][m]
+        rows.append([m] + [_fmt(s.get(k), nd) if nd else str(s.get(k, "-")) for k, _, nd in cols])
+    return aligned(["method"] + [h for _, h, _ in cols], rows)
+
+
+def thresholds_table(checks: list[dict]) -> str:
+    """Aligned text of threshold checks."""
+    rows = [
+        [
+            c["method"],
+            c["metric"],
+            ("<= " if c["bound"] == "max" else ">= ") + _fmt(c["threshold"], 4),
+            _fmt(c["value"], 4),
+            _fmt(c["measured"], 4),
+            "ok" if c["ok"] else "FAIL",
+        ]
+        for c in checks
+    ]
+    return aligned(["method", "metric", "threshold", "value", "measured", "status"], rows)
+
+
+__all__ = [
+    "FORMAT",
+    "METHODS",
+    "ROW_COLUMNS",
+    "Threshold",
+    "aligned",
+    "check_thresholds",
+    "evaluate_run",
+    "infer_models_dir",
+    "load_thresholds",
+    "read_results_csv",
+    "summarize",
+    "summary_table",
+    "thresholds_table",
+    "write_csv",
+    "write_json",
+]
