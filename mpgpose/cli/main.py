@@ -23,6 +23,7 @@ _COMMAND_MODULES = [
     "mpgpose.cli.fit_approx_cmd",
     "mpgpose.cli.teach_cmd",
     "mpgpose.cli.synth_cmd",
+    "mpgpose.cli.plot_cmd",
     "mpgpose.cli.evaluate_cmd",
     "mpgpose.cli.depth_cmd",
 ]
