@@ -1,4 +1,4 @@
-"""Stereo accuracy on the real Middlebury pairs in ``../shared/realdata/middlebury`` (docs/stereo.md).
+"""Stereo accuracy on the real Middlebury pairs in ../shared/realdata/middlebury (docs/stereo.md).
 
 Usage::
 

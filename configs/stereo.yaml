@@ -18,3 +18,4 @@ stereo:
   lr_max_diff: 1.0          # largest left-right disagreement kept (px)
   sigma_d: 0.25             # disparity sd floor sigma_d0 (px)
   lr_gain: 1.0              # sigma_d^2 = sigma_d0^2 + (lr_gain * |d_left - d_right|)^2
+  pad_border: true          # pad by the search range so border columns get disparities too

@@ -176,6 +176,9 @@ def depth_cmd(
     lr_gain: float = typer.Option(
         None, "--lr-gain", help="Weight of the left-right disagreement in the disparity sd "
         "(default 1)."),
+    pad_border: bool = typer.Option(
+        None, "--pad-border/--no-pad-border", help="Pad by the search range so border columns "
+        "get disparities too (default on)."),
     alpha: float = typer.Option(
         0.0, "--alpha", help="Raw pairs: rectification free scaling, 0 = valid pixels only, 1 = "
         "all pixels."),
@@ -278,10 +281,14 @@ def depth_cmd(
         write_bytes_atomic(out / "disparity" / f"{i:06d}.npy", _npy_bytes(disp))
         if npy:
             ok = dpng > 0
-            write_bytes_atomic(out / "depth" / f"{i:06d}.npy",
-                               _npy_bytes(np.where(ok, res.depth, np.nan).astype(np.float32)))
-            write_bytes_atomic(out / "depth_sd" / f"{i:06d}.npy",
-                               _npy_bytes(np.where(ok, res.depth_sd, np.nan).astype(np.float32)))
+            write_bytes_atomic(
+                out / "depth" / f"{i:06d}.npy",
+                _npy_bytes(np.where(ok, res.depth, np.nan).astype(np.float32)),
+            )
+            write_bytes_atomic(
+                out / "depth_sd" / f"{i:06d}.npy",
+                _npy_bytes(np.where(ok, res.depth_sd, np.nan).astype(np.float32)),
+            )
         out_cams[i] = CameraInfo(K=np.asarray(K, np.float64), depth_scale=float(depth_scale),
                                  baseline=float(B), extra=extra)  # fmt: skip
         n_valid += int((dpng > 0).sum())

@@ -86,6 +86,11 @@ class StereoConfig:
         Disparity standard-deviation floor ``sigma_d0`` (px). Default 0.25.
     lr_gain
         Weight of the left-right disagreement in ``sigma_d`` (dimensionless). Default 1.0.
+    pad_border
+        Pad the images by the search range before matching, so that the leftmost
+        ``min_disparity + num_disparities`` columns (and, in the mirrored right-image pass, the
+        rightmost ones) get disparities too; matches that leave the image are then removed by
+        the left-right check (or remain when ``lr_check`` is off). Default True.
     """
 
     min_disparity: int = 0
@@ -104,6 +109,7 @@ class StereoConfig:
     lr_max_diff: float = 1.0
     sigma_d: float = 0.25
     lr_gain: float = 1.0
+    pad_border: bool = True
 
     def __post_init__(self) -> None:
         def bad(name: str, msg: str) -> None:
@@ -237,9 +243,18 @@ def _matcher(cfg: StereoConfig, channels: int) -> cv2.StereoSGBM:
 
 
 def _sgbm(left: np.ndarray, right: np.ndarray, cfg: StereoConfig) -> np.ndarray:
-    """(H, W) float32 disparity (px) of ``left``, NaN where SGBM gives none."""
+    """(H, W) float32 disparity (px) of ``left``, NaN where SGBM gives none.
+
+    With ``cfg.pad_border`` both images are first padded on the left by the largest searched
+    disparity (``BORDER_REPLICATE``), so that SGBM also answers in the leftmost columns (where a
+    match may exist for disparities below the column index); the padding is cropped off again.
+    """
     ch = 1 if left.ndim == 2 else left.shape[2]
-    raw = _matcher(cfg, ch).compute(left, right)  # int16, 16 * disparity
+    pad = max(int(cfg.min_disparity + cfg.num_disparities), 0) if cfg.pad_border else 0
+    if pad:
+        left = cv2.copyMakeBorder(left, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+        right = cv2.copyMakeBorder(right, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
+    raw = _matcher(cfg, ch).compute(left, right)[:, pad:]  # int16, 16 * disparity
     d = raw.astype(np.float32) / 16.0
     d[raw < 16 * cfg.min_disparity] = np.nan  # OpenCV marks invalid by (minDisparity - 1) * 16
     return d
