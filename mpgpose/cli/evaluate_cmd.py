@@ -55,6 +55,9 @@ def evaluate_cmd(
     max_points: int = typer.Option(
         2000, "--max-points", help="Random model-vertex subset size (convex hull always added)."
     ),
+    plots: Path = typer.Option(
+        None, "--plots", help="Also write error histograms and the calibration plot (PNG) here."
+    ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No per-frame progress on stderr."),
 ) -> None:
     """Score an estimate output against the dataset's ground truth (docs/evaluation.md)."""
@@ -86,6 +89,10 @@ def evaluate_cmd(
         report["thresholds"] = {"file": str(thresholds), "checks": checks}
     write_json(report, out_json or out / "evaluation.json")
     write_csv(report, out_csv or out / "evaluation.csv")
+    if plots is not None:
+        from ..plots.evaluation import plot_evaluation
+
+        plot_evaluation(report, plots)
     typer.echo(summary_table(report))
     if checks is not None:
         failed = [c for c in checks if not c["ok"]]

@@ -64,12 +64,25 @@ ROW_COLUMNS = [
     "reasoning_s",
     "nll",
     "log_density_gt",
+    "hdr_mass_gt",
     "hdr_50",
     "hdr_90",
     "hdr_95",
     "n_matches",
     "n_inliers",
+    "icp_source",
 ]
+
+
+#: ``report["errors"][method][name]`` arrays (one value per GT instance, NaN = not estimated),
+#: the input of :func:`mpgpose.plots.evaluation.plot_evaluation`.
+_ERROR_ARRAYS = {
+    "rotation_deg": "rot_err_deg",
+    "translation_mm": "trans_err_mm",
+    "adds_mm": "adds_mm",
+    "mssd_mm": "mssd_mm",
+    "mspd_px": "mspd_px",
+}
 
 
 # ---------------------------------------------------------------------- inputs
@@ -258,6 +271,7 @@ def _empty_row(method, sid, iid, gt_index, obj_id, model: _Model, mspd_scale) ->
         mspd_scale=mspd_scale,
     )
     row["correct_mssd_0.1d"] = False
+    row["icp_source"] = ""
     for k in ("hdr_50", "hdr_90", "hdr_95"):
         row[k] = None
     return row
@@ -330,7 +344,9 @@ def evaluate_run(
     dict
         ``format``, ``settings``, ``rows`` (one per method and GT instance, keys
         :data:`ROW_COLUMNS`), ``summary`` {method: metrics}, ``per_object`` {method: {obj_id:
-        metrics}}, ``calibration`` (nominal levels, empirical coverage, stderr, n).
+        metrics}}, ``calibration`` (nominal levels, empirical (= observed) coverage, stderr, n),
+        ``errors`` {method: {rotation_deg, translation_mm, adds_mm, mssd_mm, mspd_px}} lists for
+        :func:`mpgpose.plots.evaluation.plot_evaluation`.
     """
     out, dataset = Path(out), Path(dataset)
     if not out.is_dir():
@@ -422,13 +438,14 @@ def evaluate_run(
                 t_gt = np.stack([g.t_cam_obj for _, g in gts])
                 rng = np.random.default_rng([seed, sid, iid, oid, 0])
                 Rs, ts = (mdl.R_sym, mdl.t_sym) if mdl.has_symmetry else (None, None)
-                inside, ld, _ = hdr_coverage(
+                inside, ld, _, mass = hdr_coverage(
                     mix, q_gt, t_gt, NOMINAL_LEVELS, n_samples, rng, Rs, ts
                 )
                 nl = nll(mix, q_gt, t_gt, Rs, ts)
                 for j, r in enumerate(prow):
                     r["nll"] = float(nl[j])
                     r["log_density_gt"] = float(ld[j])
+                    r["hdr_mass_gt"] = float(mass[j])
                     for lev in COVERAGE_LEVELS:
                         r[f"hdr_{round(lev * 100)}"] = bool(
                             inside[j, int(np.argmin(np.abs(NOMINAL_LEVELS - lev)))]
@@ -455,6 +472,7 @@ def evaluate_run(
                                 depth = read_depth(dp, cams[iid].depth_scale)
                         res = kabsch_icp(matches, rng, mdl.surface, mdl.points.diameter, depth)
                     extra = {
+                        "icp_source": res.info.get("icp_source", ""),
                         "time_s": res.time_s,
                         "n_matches": res.info.get("n_matches", 0),
                         "n_inliers": res.info.get("n_inliers", 0),
@@ -499,6 +517,13 @@ def evaluate_run(
         "per_object": per_object,
         "calibration": {
             k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in calib.items()
+        },
+        "errors": {
+            m: {
+                name: [r[col] for r in rows if r["method"] == m]
+                for name, col in _ERROR_ARRAYS.items()
+            }
+            for m in methods
         },
         "rows": rows,
     }

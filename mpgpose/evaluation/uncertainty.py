@@ -91,7 +91,7 @@ def hdr_coverage(
     rng: np.random.Generator | None = None,
     R_sym=None,
     t_sym=None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Whether GT poses lie inside the α-highest-density regions of a mixture.
 
     ``T_gt`` is inside the α-HDR iff ``p̄(T_gt) > quantile_{1−α}({p̄(T_i)})`` over ``n_samples``
@@ -119,6 +119,9 @@ def hdr_coverage(
         ``log p̄`` at the GT poses.
     log_thresholds : (L,)
         Estimated ``log c_α``.
+    mass_gt : (m,)
+        Fraction of samples denser than the GT: the probability mass of the smallest HDR that
+        contains it (uniform on [0, 1] for a calibrated mixture; inside the α-HDR ≈ mass < α).
     """
     if rng is None:
         raise ValueError("hdr_coverage needs an explicit numpy.random.Generator")
@@ -132,7 +135,8 @@ def hdr_coverage(
     # a huge negative stand-in keeps the quantile's interpolation finite.
     thr = np.quantile(np.where(np.isfinite(ld_s), ld_s, -1e300), 1.0 - levels)
     inside = ld_gt[:, None] > thr[None, :]
-    return inside, ld_gt, thr
+    mass = np.mean(ld_s[None, :] > ld_gt[:, None], axis=1)
+    return inside, ld_gt, thr, mass
 
 
 def calibration_curve(inside: np.ndarray, levels=NOMINAL_LEVELS) -> dict:
@@ -147,7 +151,8 @@ def calibration_curve(inside: np.ndarray, levels=NOMINAL_LEVELS) -> dict:
 
     Returns
     -------
-    dict with ``nominal (L,)``, ``empirical (L,)`` (fraction inside; NaN when ``n == 0``),
+    dict with ``nominal (L,)``, ``empirical (L,)`` (fraction inside; NaN when ``n == 0``; also
+    under the key ``observed``, as :mod:`mpgpose.plots.evaluation` reads it),
     ``stderr (L,)`` (``sqrt(α(1−α)/n)``, the spread expected if calibrated) and ``n``.
     """
     inside = np.asarray(inside, dtype=bool)
@@ -155,7 +160,7 @@ def calibration_curve(inside: np.ndarray, levels=NOMINAL_LEVELS) -> dict:
     n = inside.shape[0]
     emp = inside.mean(axis=0) if n else np.full(levels.shape, np.nan)
     se = np.sqrt(levels * (1 - levels) / n) if n else np.full(levels.shape, np.nan)
-    return {"nominal": levels, "empirical": emp, "stderr": se, "n": int(n)}
+    return {"nominal": levels, "empirical": emp, "observed": emp, "stderr": se, "n": int(n)}
 
 
 __all__ = [
