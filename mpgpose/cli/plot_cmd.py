@@ -1,0 +1,224 @@
+"""``mpgpose plot``: pose samples as 3-D flags, or projected onto a colour frame.
+
+Inputs are mixture files (JSON or mixture CSV, sampled ``--samples`` times with ``--seed``) or
+sample CSVs (all their samples drawn). Figures are written atomically as PNG or SVG by the
+extension of ``-o``; the same command writes the same bytes.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from ..errors import InputError
+from ..io.bop import read_scene_camera
+from ..objects.mesh import TexturedMesh, load_mesh, read_image
+from ..objects.model import find_models, load_model
+from ..plots.figure import figure_format
+from ..plots.flags import plot_flags
+from ..plots.overlay import plot_overlay
+from ..plots.posesets import KINDS, load_pose_set
+from ._app import app
+
+_PLOT_HELP = (
+    "Draw pose samples as flags: the pole is the sample's z axis, the pennant points along its "
+    "x axis, the foot stands at the sample's position (camera frame, metres). Object-pose "
+    "samples have silver-blue poles, feature-pose samples (--kind feature) green ones; each "
+    "input has its own pennant colour and a legend entry.\n\n"
+    "Without --overlay: a 3-D figure with equal axis scales, the camera frame shown with -y up, "
+    "the view box centred on the samples (2nd-98th percentile of the non-uniform samples, so a "
+    "uniform component does not blow it up; samples outside are not drawn and are counted in "
+    "the legend). --model draws the mesh at each input's mode pose (the mean of the heaviest "
+    "component; for a sample file the densest sample).\n\n"
+    "With --overlay FRAME: the frame with the flags and, with --model, the model's silhouette "
+    "outline at the mode pose (strong) and at --faint sampled poses (faint), projected with the "
+    "camera intrinsics (--camera scene_camera.json [--im-id N], or --camera-k fx,fy,cx,cy).\n\n"
+    "Same inputs, options and --seed give the same bytes. Output format from the extension of "
+    "-o: .png (exactly --width-px x --height-px pixels) or .svg (same aspect).\n\n"
+    "\b\nExamples:\n"
+    "  mpgpose plot post.json -o flags.png --model models/ --obj-id 1\n"
+    "  mpgpose plot a.json b.csv --labels fused --labels PnP -o cmp.svg\n"
+    "  mpgpose plot post.json -o over.png --overlay scene/rgb/000004.jpg \\\n"
+    "      --camera scene/scene_camera.json --model models/taught/obj_000001"
+)
+
+
+def _load_object_mesh(path: Path, obj_id: int | None) -> TexturedMesh:
+    """Mesh (metres) from a taught folder, a BOP models folder (+ obj_id) or a mesh file."""
+    if path.is_dir() and (path / "features.json").is_file():
+        return load_model(path).mesh
+    srcs = find_models(path, [obj_id] if obj_id is not None else None)
+    if len(srcs) != 1:
+        raise InputError(
+            f"holds {len(srcs)} objects: choose one with --obj-id", file=str(path), field="--model"
+        )
+    return load_mesh(srcs[0].mesh_path, unit=srcs[0].unit)
+
+
+def _parse_camera_k(text: str) -> np.ndarray:
+    parts = [p for p in re.split(r"[,\s]+", text.strip()) if p]
+    try:
+        v = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(
+            f"expected 4 numbers fx,fy,cx,cy, got {text!r}", field="--camera-k"
+        ) from None
+    if len(v) != 4 or not all(math.isfinite(x) for x in v) or v[0] <= 0 or v[1] <= 0:
+        raise InputError(
+            f"expected 4 finite numbers fx,fy,cx,cy with fx, fy > 0, got {text!r}",
+            field="--camera-k",
+        )
+    fx, fy, cx, cy = v
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def _camera_K(camera: Path | None, im_id: int | None, camera_k: str | None, frame: Path):
+    if camera is not None and camera_k is not None:
+        raise InputError("give either --camera or --camera-k, not both", field="--camera-k")
+    if camera_k is not None:
+        return _parse_camera_k(camera_k)
+    if camera is None:
+        raise InputError(
+            "needs the intrinsics: --camera scene_camera.json or --camera-k fx,fy,cx,cy",
+            field="--overlay",
+        )
+    cams = read_scene_camera(camera)
+    if im_id is None:
+        if len(cams) == 1:
+            im_id = next(iter(cams))
+        elif frame.stem.isdigit():
+            im_id = int(frame.stem)
+        else:
+            raise InputError(
+                "holds several images and the frame name is not a number: give --im-id",
+                file=str(camera),
+            )
+    if im_id not in cams:
+        raise InputError(f"no entry for image {im_id}", file=str(camera), field="--im-id")
+    return cams[im_id].K
+
+
+def _per_input(values: list[str] | None, n: int, name: str) -> list[str] | None:
+    if not values:
+        return None
+    if len(values) == 1 and n > 1 and name == "--kind":
+        return values * n
+    if len(values) != n:
+        raise InputError(f"got {len(values)} values for {n} inputs", field=name)
+    return values
+
+
+@app.command("plot", help=_PLOT_HELP)
+def plot(
+    inputs: list[Path] = typer.Argument(
+        ..., help="Mixture files (.json, mixture .csv) or sample CSVs.", show_default=False
+    ),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="Figure file, .png or .svg.", show_default=False
+    ),
+    samples: int = typer.Option(200, "--samples", "-n", help="Samples drawn per mixture input."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sampling (same seed, same bytes)."),
+    labels: list[str] = typer.Option(
+        None, "--labels", help="Legend name per input, repeat once per input (default: stems)."
+    ),
+    kinds: list[str] = typer.Option(
+        None,
+        "--kind",
+        help="object (silver-blue poles) or feature (green); once for all inputs or per input.",
+    ),
+    model: Path = typer.Option(
+        None,
+        "--model",
+        help="Object model: taught folder, BOP models/ folder (with --obj-id) or mesh file (mm).",
+    ),
+    obj_id: int = typer.Option(None, "--obj-id", help="Object in a BOP models/ folder."),
+    overlay: Path = typer.Option(
+        None, "--overlay", help="Colour frame to draw on instead of the 3-D view."
+    ),
+    camera: Path = typer.Option(
+        None, "--camera", help="BOP scene_camera.json with the frame's intrinsics cam_K."
+    ),
+    im_id: int = typer.Option(
+        None,
+        "--im-id",
+        help="Entry of --camera (default: the only one, or the frame's numeric file name).",
+    ),
+    camera_k: str = typer.Option(
+        None, "--camera-k", help='Intrinsics "fx,fy,cx,cy" in pixels, instead of --camera.'
+    ),
+    faint: int = typer.Option(5, "--faint", help="Overlay: sampled poses outlined faintly."),
+    flag_length: float = typer.Option(
+        None,
+        "--flag-length",
+        help="Pole length in metres (default 0.75 model diameters; without a model 30% of the "
+        "samples' extent, >= 1.5 cm, in 3-D and 5 cm on overlays).",
+    ),
+    width_px: int = typer.Option(
+        None, "--width-px", help="Figure width in pixels (default 800, overlay: frame width)."
+    ),
+    height_px: int = typer.Option(
+        None, "--height-px", help="Figure height in pixels (default 600, overlay: frame height)."
+    ),
+    elev: float = typer.Option(25.0, "--elev", help="3-D view elevation in degrees."),
+    azim: float = typer.Option(-75.0, "--azim", help="3-D view azimuth in degrees."),
+) -> None:
+    figure_format(output)
+    if output.is_dir():
+        raise InputError("is a directory, expected an output file name", file=str(output))
+    if samples < 1:
+        raise InputError(f"must be >= 1, got {samples}", field="--samples")
+    if faint < 0:
+        raise InputError(f"must be >= 0, got {faint}", field="--faint")
+    if flag_length is not None and not (math.isfinite(flag_length) and flag_length > 0):
+        raise InputError(
+            f"must be a positive number of metres, got {flag_length}", field="--flag-length"
+        )
+    for name, v in (("--elev", elev), ("--azim", azim)):
+        if not math.isfinite(v):
+            raise InputError(f"must be a finite number, got {v}", field=name)
+    labels = _per_input(labels, len(inputs), "--labels")
+    kinds = _per_input(kinds, len(inputs), "--kind") or ["object"] * len(inputs)
+    for k in kinds:
+        if k not in KINDS:
+            raise InputError(f"must be one of {', '.join(KINDS)}, got {k!r}", field="--kind")
+    if overlay is None and (camera is not None or camera_k is not None or im_id is not None):
+        raise InputError("only used with --overlay", field="--camera")
+    K = image = None
+    if overlay is not None:
+        K = _camera_K(camera, im_id, camera_k, overlay)
+        image = read_image(overlay)
+    mesh = _load_object_mesh(model, obj_id) if model is not None else None
+    rng = np.random.default_rng(seed)
+    sets = [
+        load_pose_set(p, samples, rng, label=None if labels is None else labels[i], kind=kinds[i])
+        for i, p in enumerate(inputs)
+    ]
+    if overlay is not None:
+        plot_overlay(
+            image,
+            K,
+            sets,
+            output,
+            mesh=mesh,
+            n_faint=faint,
+            flag_length=flag_length,
+            width_px=width_px,
+            height_px=height_px,
+        )
+    else:
+        plot_flags(
+            sets,
+            output,
+            width_px=width_px or 800,
+            height_px=height_px or 600,
+            mesh=mesh,
+            flag_length=flag_length,
+            elev=elev,
+            azim=azim,
+        )
+    n = sum(len(s) for s in sets)
+    typer.echo(f"wrote {output}: {n} samples from {len(sets)} input(s)")
