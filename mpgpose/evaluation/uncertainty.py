@@ -120,8 +120,9 @@ def hdr_coverage(
     log_thresholds : (L,)
         Estimated ``log c_α``.
     mass_gt : (m,)
-        Fraction of samples denser than the GT: the probability mass of the smallest HDR that
-        contains it (uniform on [0, 1] for a calibrated mixture; inside the α-HDR ≈ mass < α).
+        Fraction of samples denser than the GT (ties with the GT's density counted with a
+        uniform random weight): the probability mass of the smallest HDR that contains it,
+        uniform on [0, 1] for a calibrated mixture; inside the α-HDR ≈ ``mass_gt < α``.
     """
     if rng is None:
         raise ValueError("hdr_coverage needs an explicit numpy.random.Generator")
@@ -135,7 +136,11 @@ def hdr_coverage(
     # a huge negative stand-in keeps the quantile's interpolation finite.
     thr = np.quantile(np.where(np.isfinite(ld_s), ld_s, -1e300), 1.0 - levels)
     inside = ld_gt[:, None] > thr[None, :]
-    mass = np.mean(ld_s[None, :] > ld_gt[:, None], axis=1)
+    # Ties (flat regions such as the uniform component far from every Gaussian) are broken at
+    # random, the randomized probability integral transform: uniform on [0, 1] when calibrated.
+    greater = np.sum(ld_s[None, :] > ld_gt[:, None], axis=1)
+    equal = np.sum(ld_s[None, :] == ld_gt[:, None], axis=1)
+    mass = (greater + rng.random(len(ld_gt)) * equal) / len(ld_s)
     return inside, ld_gt, thr, mass
 
 
