@@ -176,8 +176,13 @@ def test_evaluate_cli_outputs_and_thresholds(fake_out, tmp_path, capsys, report)
         "  recall_mssd_0.1d: {min: 0.99, measured: 1.0, comment: 'impossible: a frame failed'}\n"
         "  coverage_90: {min: 0.0, measured: 0.9, comment: 'always met'}\n"
     )
-    code, stdout, err = run_cli(argv + ["--thresholds", str(bad), "--no-baselines"], capsys)
+    plots = tmp_path / "plots"
+    code, stdout, err = run_cli(
+        argv + ["--thresholds", str(bad), "--no-baselines", "--plots", str(plots)], capsys
+    )
     assert code == 1, err
+    assert (plots / "errors.png").is_file() and (plots / "calibration.png").is_file()
+    assert json.loads(js.read_text())["thresholds"]["checks"][0]["ok"] is False
     assert "1 of 2 thresholds not met" in stdout and "FAIL" in stdout
     assert "recall_mssd_0.1d" in stdout.split("not met")[1]
 

@@ -79,9 +79,7 @@ ROW_COLUMNS = [
 _ERROR_ARRAYS = {
     "rotation_deg": "rot_err_deg",
     "translation_mm": "trans_err_mm",
-    "adds_mm": "adds_mm",
     "mssd_mm": "mssd_mm",
-    "mspd_px": "mspd_px",
 }
 
 
@@ -345,7 +343,7 @@ def evaluate_run(
         ``format``, ``settings``, ``rows`` (one per method and GT instance, keys
         :data:`ROW_COLUMNS`), ``summary`` {method: metrics}, ``per_object`` {method: {obj_id:
         metrics}}, ``calibration`` (nominal levels, empirical (= observed) coverage, stderr, n),
-        ``errors`` {method: {rotation_deg, translation_mm, adds_mm, mssd_mm, mspd_px}} lists for
+        ``errors`` {method: {rotation_deg, translation_mm, mssd_mm}} lists for
         :func:`mpgpose.plots.evaluation.plot_evaluation`.
     """
     out, dataset = Path(out), Path(dataset)
