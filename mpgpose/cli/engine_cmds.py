@@ -24,6 +24,7 @@ from ..io.mixture_files import (
     save_mixture,
     save_samples,
 )
+from ..mpg.composition import DEFAULT_SPLIT_TOLERANCE
 from ..mpg.mixture import MPG
 from ._app import app
 
@@ -203,7 +204,7 @@ def compose(
         None, "--pose-b", help='Exactly known second pose "qw,qx,qy,qz,tx,ty,tz" (metres).'
     ),
     split_tolerance: float = typer.Option(
-        0.1,
+        DEFAULT_SPLIT_TOLERANCE,
         "--split-tolerance",
         help="Split wide components whose lever-arm curvature exceeds "
         "this fraction of the translation spread (smaller = more accurate, more components).",

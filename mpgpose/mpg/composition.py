@@ -33,7 +33,7 @@ from ..geometry import (
 from .mixture import MPG, Box
 from .splitting import lever_split_factors, split_components
 
-DEFAULT_SPLIT_TOLERANCE = 0.1
+DEFAULT_SPLIT_TOLERANCE = 0.2
 
 
 def _as_exact_pose(x) -> tuple[np.ndarray, np.ndarray] | None:

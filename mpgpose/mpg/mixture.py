@@ -268,16 +268,21 @@ class MPG:
         if K == 0 or n == 0:
             return out
         L = self.chol
+        if "chol_inv" not in self._cache:
+            self._cache["chol_inv"] = np.linalg.inv(L)
+        L_inv = self._cache["chol_inv"]
         log_det = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
         const = -0.5 * (6 * np.log(2 * np.pi) + log_det) - self.log_z  # (K,)
-        chunk = max(1, 2_000_000 // max(K, 1))
+        chunk = max(1, 500_000 // max(K, 1))
         for s in range(0, n, chunk):  # chunks over queries bound memory; components vectorized
             qs, ts = q[s : s + chunk], t[s : s + chunk]
             with np.errstate(divide="ignore", invalid="ignore"):
                 x = to_chart(self.tangent[None, :, :], qs[:, None, :])  # (m,K,3)
-            y = np.concatenate([x, np.broadcast_to(ts[:, None, :], x.shape)], axis=-1)
-            r = y - self.mean[None]
-            z = np.linalg.solve(L[None], r[..., None])[..., 0]
+            # z = L⁻¹ (y − μ) without materializing y = [x; t] (the copy dominated the time)
+            r_x = x - self.mean[None, :, :3]
+            r_t = ts[:, None, :] - self.mean[None, :, 3:]
+            z = np.einsum("kij,mkj->mki", L_inv[:, :, :3], r_x, optimize=True)
+            z += np.einsum("kij,mkj->mki", L_inv[:, :, 3:], r_t, optimize=True)
             d2 = np.sum(z * z, axis=-1)
             val = const[None] - 0.5 * d2
             val[~np.isfinite(val)] = -np.inf  # exactly 180° from a tangent point: density 0

@@ -6,7 +6,8 @@
 2. **Merge**: components whose tangent points lie within ``merge_angle`` and whose Gaussians are
    within ``merge_distance`` (symmetric Mahalanobis distance of the means, each in the heavier
    component's chart) are merged by moment matching in the heaviest member's chart.
-3. **Cap**: keep at most ``max_components``; the rest are pruned onto the uniform component.
+3. **Cap**: keep at most ``max_components``: the heaviest stay as seeds and every other
+   component is merged into its nearest seed by moment matching.
 
 The result's ``meta["reduction"]`` reports counts and weights pruned and merged. Total weight is
 conserved exactly (up to float rounding): pruned weight lands on the uniform component.
@@ -59,6 +60,42 @@ def _merge_groups(m: MPG, merge_angle: float, merge_distance: float) -> np.ndarr
     return label
 
 
+def _cap_by_merging(m: MPG, cap: int) -> tuple[MPG, int]:
+    """Merge all but the ``cap`` heaviest components into their nearest heavy one (vectorized)."""
+    order = np.argsort(-m.log_weight)
+    seeds, rest = order[:cap], order[cap:]
+    # Offsets of every component's mean from every seed, in the seed's chart: (R, S, 6).
+    x = to_chart(m.tangent[seeds][None, :, :], m.tangent[rest][:, None, :])
+    y = np.concatenate(
+        [x + m.mean[rest][:, None, :3], np.broadcast_to(m.mean[rest][:, None, 3:], x.shape)],
+        axis=-1,
+    )
+    r = y - m.mean[seeds][None]
+    prec = np.linalg.inv(m.cov[seeds])
+    d2 = np.einsum("rsi,sij,rsj->rs", r, prec, r)
+    d2[~np.isfinite(d2)] = np.inf
+    nearest = np.argmin(d2, axis=1)  # index into seeds
+    label = np.empty(len(m), dtype=int)
+    label[seeds] = np.arange(cap)
+    label[rest] = nearest
+    # Moment matching per group in the seed's chart, with np.add.at over members.
+    w_all = np.exp(m.log_weight)
+    W = np.bincount(label, weights=w_all, minlength=cap)
+    y_all = np.empty((len(m), 6))
+    y_all[seeds] = m.mean[seeds]
+    y_all[rest] = y[np.arange(len(rest)), nearest]
+    mu = np.zeros((cap, 6))
+    np.add.at(mu, label, w_all[:, None] * y_all)
+    mu /= W[:, None]
+    dev = y_all - mu[label]
+    cov = np.zeros((cap, 6, 6))
+    np.add.at(cov, label, w_all[:, None, None] * (m.cov + dev[:, :, None] * dev[:, None, :]))
+    cov /= W[:, None, None]
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    t2, m2, c2 = recenter_arrays(m.tangent[seeds], mu, cov)
+    return MPG(t2, m2, c2, np.log(W), m.uniform_log_weight, m.box, {}), len(rest)
+
+
 def moment_match(m: MPG, members: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Moment-matched ``(mean (6,), cov (6,6))`` of ``members`` in the chart of ``seed``."""
     w = np.exp(m.log_weight[members] - logsumexp(m.log_weight[members]))
@@ -92,7 +129,7 @@ def reduce(
     merge_distance
         Merge components whose means are within this Mahalanobis distance (``0`` disables).
     max_components
-        Cap on the number of components after merging.
+        Cap on the number of components after merging (the excess is merged, not dropped).
     min_weight
         Components lighter than this are always pruned (on top of ``prune_mass``).
 
@@ -139,22 +176,17 @@ def reduce(
             t2, m2, c2 = recenter_arrays(np.array(nt), np.array(nm), np.array(nc))
             report["merged"] = len(cur) - seeds.size
             cur = MPG(t2, m2, c2, np.array(nl), m.uniform_log_weight, m.box, {})
-    # 3. cap
+    # 3. cap: the heaviest max_components stay as seeds; every other component is merged into
+    # its nearest seed (Mahalanobis distance in the seed's chart) by moment matching, so the
+    # mass and the spread it represents are kept rather than thrown onto the uniform component.
     if len(cur) > max_components:
-        order = np.argsort(-cur.log_weight)
-        drop = order[max_components:]
-        keep_idx = np.sort(order[:max_components])
-        pruned_w += float(np.exp(cur.log_weight[drop]).sum())
-        report["capped"] = int(drop.size)
-        cur = MPG(
-            cur.tangent[keep_idx],
-            cur.mean[keep_idx],
-            cur.cov[keep_idx],
-            cur.log_weight[keep_idx],
-            m.uniform_log_weight,
-            m.box,
-            {},
-        )
+        if max_components == 0:
+            pruned_w += float(np.exp(cur.log_weight).sum())
+            report["capped"] = len(cur)
+            cur = MPG(np.zeros((0, 4)), np.zeros((0, 6)), np.zeros((0, 6, 6)), np.zeros(0))
+        else:
+            cur, n_capped = _cap_by_merging(cur, max_components)
+            report["capped"] = n_capped
     report["pruned_weight"] = pruned_w
     box = m.box
     lu = m.uniform_log_weight
