@@ -26,6 +26,7 @@ _COMMAND_MODULES = [
     "mpgpose.cli.plot_cmd",
     "mpgpose.cli.evaluate_cmd",
     "mpgpose.cli.depth_cmd",
+    "mpgpose.cli.estimate_cmd",
 ]
 
 for _name in _COMMAND_MODULES:

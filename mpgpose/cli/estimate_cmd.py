@@ -1,0 +1,129 @@
+"""``mpgpose estimate``: object-pose posteriors for every frame of a dataset (docs/estimate.md)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import typer
+
+from ._app import app
+
+
+@app.command("estimate")
+def estimate_cmd(
+    dataset: Path = typer.Argument(
+        None, help="BOP scene folder (scene_camera.json, rgb/ + depth/ or left/ + right/) or a "
+        "split folder of numeric scene folders. Omit for a single frame (--rgb/--depth or "
+        "--left/--right with --camera).", show_default=False),
+    model: list[Path] = typer.Option(
+        ..., "--model", help="Taught model folder (models/taught/obj_XXXXXX/) or BOP models/ "
+        "folder (all its taught objects, or those of --obj-id). Repeatable.",
+        show_default=False),
+    out: Path = typer.Option(
+        ..., "--out", help="Output folder (layout in docs/outputs.md). Re-running into the same "
+        "folder skips frames whose done.json exists.", show_default=False),
+    config: Path = typer.Option(
+        None, "--config", help="YAML with the estimator's settings (configs/estimate.yaml) and "
+        "the frame loader's: depth_noise {sigma0_m, k_per_m}, stereo {matcher parameters}, "
+        "rectify_alpha, min_detection_score. Default: built-in defaults."),
+    obj_id: list[int] = typer.Option(
+        None, "--obj-id", help="Estimate only these objects (repeatable). Default: the objects "
+        "of each image's scene_gt.json, else of its detections, else every loaded model."),
+    source: str = typer.Option(
+        "auto", "--source", help="Where depth comes from: rgbd (depth/ PNGs + noise model), "
+        "stereo (left/ + right/ -> stereo matching), auto (rgbd when depth/ exists, else "
+        "stereo)."),
+    detections: Path = typer.Option(
+        None, "--detections", help="BOP detections JSON (scene_id, image_id, category_id, bbox "
+        "[x,y,w,h], score, optional segmentation RLE/polygons): restricts each object's "
+        "evidence to its detected region, and names the objects of images without GT."),
+    gt_boxes: bool = typer.Option(
+        False, "--gt-boxes", help="Use the GT visible boxes (bbox_visib of scene_gt_info.json) "
+        "as regions (oracle detections)."),
+    samples: int = typer.Option(
+        0, "--samples", help="Write N exact samples per object (obj_*.samples.csv); 0: none."),
+    seed: int = typer.Option(
+        0, "--seed", help="Base seed (>= 0). Each frame's generators are derived from (seed, "
+        "scene_id, im_id), so results do not depend on --workers."),
+    workers: int = typer.Option(
+        1, "--workers", help="Local worker processes (spawned; each loads the models once)."),
+    keep_going: bool = typer.Option(
+        False, "--keep-going", help="Record a failing frame (status.json: reason) and go on. "
+        "Without it the first failure stops the run: exit 2 if the failure is an input problem, "
+        "1 if it is an internal error (finished frames and the run files are kept)."),
+    plots: bool = typer.Option(
+        False, "--plots", help="Also write obj_*.posterior.png per object (docs/plots.md)."),
+    max_frames: int = typer.Option(
+        None, "--max-frames", help="Plan at most N frames (the first N in scene/image order, "
+        "frames already done included)."),
+    im_id: list[int] = typer.Option(
+        None, "--im-id", help="Only these image ids (repeatable). Single-frame mode: the id to "
+        "write (default 0)."),
+    rgb: Path = typer.Option(None, "--rgb", help="Single frame: colour image."),
+    depth: Path = typer.Option(
+        None, "--depth", help="Single frame: depth PNG (uint16, mm = value * depth_scale) or "
+        ".npy (float, m)."),
+    left: Path = typer.Option(None, "--left", help="Single frame: left stereo image."),
+    right: Path = typer.Option(None, "--right", help="Single frame: right stereo image."),
+    camera: Path = typer.Option(
+        None, "--camera", help="Single frame: JSON/YAML with cam_K (9 numbers) and depth_scale; "
+        "for stereo baseline (mm), or K1, D1, K2, D2, R, T (mm) of a raw pair."),
+    scene_id: int = typer.Option(0, "--scene-id", help="Single frame: the scene id to write."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    debug: bool = typer.Option(
+        False, "--debug", help="Keep tracebacks of failed frames (stderr and status.json)."),
+) -> int:  # fmt: skip
+    """Estimate object-pose posteriors (MPG) for each frame; write mixtures, samples, matches,
+    BOP results.csv, status.json and summary.json.
+
+    All inputs (dataset, models, config, detections, image files) are checked before anything is
+    written; each frame's folder appears complete (done.json last) or not at all.
+    """
+    from ..pipeline.run import FrameFailed, RunOptions, SingleFrame, format_summary, run_estimate
+
+    single = None
+    if any(v is not None for v in (rgb, depth, left, right, camera)):
+        if dataset is not None:
+            from ..errors import InputError
+
+            raise InputError(
+                "give DATASET or single-frame files (--rgb/--depth or "
+                "--left/--right with --camera), not both",
+                field="DATASET",
+            )
+        if camera is None:
+            from ..errors import InputError
+
+            raise InputError("a single frame needs --camera", field="--camera")
+        if im_id and len(im_id) > 1:
+            from ..errors import InputError
+
+            raise InputError("a single frame has one image id", field="--im-id")
+        single = SingleFrame(camera=camera, rgb=rgb, depth=depth, left=left, right=right,
+                             scene_id=scene_id, im_id=im_id[0] if im_id else 0)  # fmt: skip
+    opts = RunOptions(
+        out=out, models=list(model), dataset=dataset, single=single, config=config,
+        obj_ids=list(obj_id) if obj_id else None, source=source, detections=detections,
+        gt_boxes=gt_boxes, samples=samples, seed=seed, workers=workers, keep_going=keep_going,
+        plots=plots, max_frames=max_frames,
+        im_ids=list(im_id) if (im_id and single is None) else None, debug=debug,
+        progress=progress,
+    )  # fmt: skip
+    try:
+        summary = run_estimate(opts)
+    except FrameFailed as exc:
+        if exc.traceback:
+            print(exc.traceback, file=sys.stderr, end="")
+        print(f"mpgpose: error: {exc} (run stopped; use --keep-going to continue past failed "
+              f"frames)", file=sys.stderr)  # fmt: skip
+        return exc.exit_code
+    typer.echo(format_summary(summary.doc))
+    for f in summary.failures:
+        if f.get("traceback"):
+            print(f["traceback"], file=sys.stderr, end="")
+    if summary.failures:
+        typer.echo(f"warning: {len(summary.failures)} frames failed (reasons in "
+                   f"{out / 'status.json'})", err=True)  # fmt: skip
+    typer.echo(f"wrote {out}")
+    return 0

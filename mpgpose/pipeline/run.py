@@ -1,0 +1,764 @@
+"""The ``estimate`` run loop: dataset frames -> per-object posteriors on disk (docs/estimate.md).
+
+For every planned frame (scenes from :func:`mpgpose.io.dataset.list_scenes`, image ids from
+``scene_camera.json``, filtered by ``im_ids`` and capped by ``max_frames``) whose ``done.json``
+does not exist yet:
+
+1. load it (:mod:`mpgpose.pipeline.frames`), call the estimator's ``estimate_frame`` with the
+   models (loaded once per process; worker processes load them in their initializer) and a
+   generator seeded from ``(seed, scene_id, im_id)`` only, so results do not depend on worker
+   scheduling;
+2. write the frame's files (:mod:`mpgpose.io.dataset` layout) into a hidden temporary folder,
+   ``done.json`` last, then rename the folder into place: a frame folder exists complete or
+   not at all;
+3. at the end rebuild ``results.csv`` (BOP) from every finished frame under ``OUT/frames``
+   (sorted, atomic), write ``status.json`` and ``summary.json``.
+
+Failures: a frame that raises is recorded with its reason. With ``keep_going`` the run goes on;
+without it the first failure stops the run (frames already finished stay, the run files are
+still written) and :class:`FrameFailed` is raised (``exit_code`` 2 for user mistakes,
+:class:`~mpgpose.errors.MpgposeError`, 1 for internal errors).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, MpgposeError
+from ..io.atomic import write_bytes_atomic, write_text_atomic
+from ..io.dataset import RESULTS_CSV, STATUS_JSON, SUMMARY_JSON, frame_dir, list_scenes
+from .frames import FrameConfig, LoadedFrame, SceneFrames, load_single_frame
+from .regions import read_detections
+
+MM = 1000.0
+DONE_JSON = "done.json"
+RESULTS_HEADER = "scene_id,im_id,obj_id,score,R,t,time"
+# spawn keys of the per-frame seed: estimator, samples, plots
+_SEED_ESTIMATE, _SEED_SAMPLES, _SEED_PLOTS = 0, 1, 2
+
+
+# ---------------------------------------------------------------------- options and errors
+@dataclass(frozen=True)
+class Estimator:
+    """The per-frame estimator the run loop calls (module-level functions: they are pickled by
+    reference into worker processes).
+
+    Attributes
+    ----------
+    estimate_frame
+        ``(frame, models, cfg, rng) -> list[ObjectEstimate]``.
+    load_config
+        ``(path or None) -> cfg`` (defaults for None).
+    """
+
+    estimate_frame: Callable
+    load_config: Callable
+
+
+def default_estimator() -> Estimator:
+    """:func:`mpgpose.pipeline.estimator.estimate_frame` with ``EstimateConfig``."""
+    from .estimator import estimate_frame
+
+    return Estimator(estimate_frame, _load_estimate_config)
+
+
+def _load_estimate_config(path):
+    from .estimator import EstimateConfig
+
+    return EstimateConfig() if path is None else EstimateConfig.from_yaml(path)
+
+
+@dataclass
+class SingleFrame:
+    """Files of a single frame (``--rgb --depth`` or ``--left --right``, with ``--camera``)."""
+
+    camera: Path
+    rgb: Path | None = None
+    depth: Path | None = None
+    left: Path | None = None
+    right: Path | None = None
+    scene_id: int = 0
+    im_id: int = 0
+
+
+@dataclass
+class RunOptions:
+    """Everything ``mpgpose estimate`` was asked to do (see docs/estimate.md for each option)."""
+
+    out: Path
+    models: list[Path]
+    dataset: Path | None = None
+    single: SingleFrame | None = None
+    config: Path | None = None
+    obj_ids: list[int] | None = None
+    source: str = "auto"
+    detections: Path | None = None
+    gt_boxes: bool = False
+    samples: int = 0
+    seed: int = 0
+    workers: int = 1
+    keep_going: bool = False
+    plots: bool = False
+    max_frames: int | None = None
+    im_ids: list[int] | None = None
+    debug: bool = False
+    progress: bool = True
+
+
+class FrameFailed(Exception):
+    """A frame failed and the run stopped (no ``keep_going``).
+
+    Attributes
+    ----------
+    exit_code
+        2 when the frame's error was a user mistake (:class:`MpgposeError`), else 1.
+    scene_id, im_id, reason, traceback
+    """
+
+    def __init__(self, scene_id: int, im_id: int, reason: str, user_error: bool, tb: str = ""):
+        self.scene_id, self.im_id, self.reason = scene_id, im_id, reason
+        self.exit_code = 2 if user_error else 1
+        self.traceback = tb
+        super().__init__(f"scene {scene_id} image {im_id}: {reason}")
+
+
+@dataclass
+class FrameJob:
+    """One frame to process: ``scene_dir`` (None for a single frame) and its ids."""
+
+    scene_id: int
+    im_id: int
+    scene_dir: Path | None = None
+
+
+@dataclass
+class RunSummary:
+    """What :func:`run_estimate` did (also written to ``summary.json``)."""
+
+    doc: dict
+    failures: list[dict] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------------- models
+def load_models(paths: list[Path], obj_ids: list[int] | None = None) -> dict:
+    """``obj_id -> ObjectModel`` for ``--model`` paths (taught folders or BOP models folders).
+
+    A BOP folder contributes all its objects (or those in ``obj_ids``); a taught folder its one
+    object. Two paths giving the same object id are an error.
+    """
+    from ..objects.model import find_models, load_model
+
+    models: dict = {}
+    for p in paths:
+        p = Path(p)
+        if not p.exists():
+            raise InputError("model not found", file=str(p))
+        if p.is_dir() and (p / "features.json").is_file():
+            ms = [load_model(p)]
+        elif p.is_dir():
+            srcs = find_models(p)
+            ids = [s.obj_id for s in srcs if not obj_ids or s.obj_id in obj_ids]
+            ms = [load_model(p, obj_id=i) for i in ids]
+        else:
+            ms = [load_model(p)]
+        for m in ms:
+            if m.obj_id in models:
+                raise InputError(f"object {m.obj_id} given twice by --model", file=str(p))
+            models[m.obj_id] = m
+    if not models:
+        raise InputError("no model loaded (check --model and --obj-id)", field="--model")
+    return models
+
+
+# ---------------------------------------------------------------------- geometry helpers
+def mixture_to_frame(m, R_out_cam: np.ndarray):
+    """The mixture of ``T_out_obj = R_out_cam ∘ T_cam_obj`` for a fixed rotation ``R_out_cam``.
+
+    Exact for the components (tangent ``r ⊗ p``, chart coordinates unchanged, translation mean
+    and covariance rotated: ``cov' = T cov Tᵀ``, ``T = blkdiag(I, R)``); the uniform component's
+    box becomes the axis-aligned box bounding the rotated box (a slightly larger volume).
+    """
+    from ..geometry import matrix_to_quat, qmul
+    from ..mpg.mixture import MPG, Box
+
+    R = np.asarray(R_out_cam, np.float64)
+    if np.array_equal(R, np.eye(3)):
+        return m.copy()
+    r = matrix_to_quat(R)
+    T = np.eye(6)
+    T[3:, 3:] = R
+    tangent = qmul(np.broadcast_to(r, m.tangent.shape), m.tangent)
+    mean = m.mean.copy()
+    mean[:, 3:] = m.mean[:, 3:] @ R.T
+    cov = T @ m.cov @ T.T
+    box = None
+    if m.box is not None:
+        corners = np.array(np.meshgrid(*zip(m.box.lo, m.box.hi, strict=True))).reshape(3, -1).T
+        rc = corners @ R.T
+        box = Box(rc.min(axis=0), rc.max(axis=0))
+    meta = dict(m.meta)
+    meta["R_out_cam"] = R.reshape(-1).tolist()
+    return MPG(tangent, mean, 0.5 * (cov + np.swapaxes(cov, -1, -2)), m.log_weight.copy(),
+               m.uniform_log_weight, box, meta)  # fmt: skip
+
+
+def mode_pose(m) -> tuple[float, np.ndarray, np.ndarray] | None:
+    """``(weight, R (3,3), t (3,) m)`` of the heaviest component's mean pose; None if none.
+
+    The mean pose is the chart point ``from_chart(tangent, mean[:3])`` (tangent point ⊗ mean
+    offset) with translation ``mean[3:]``.
+    """
+    from ..geometry import from_chart, quat_to_matrix
+
+    if len(m) == 0:
+        return None
+    w = m.weights
+    k = int(np.argmax(w))
+    q = from_chart(m.tangent[k], m.mean[k, :3])
+    return float(w[k]), quat_to_matrix(q), m.mean[k, 3:].copy()
+
+
+def _num(x: float) -> str:
+    """Shortest round-trip text of a float (``-0`` written as ``0``)."""
+    f = float(x) + 0.0
+    if f == int(f) and abs(f) < 1e15:
+        return str(int(f))
+    return repr(f)
+
+
+# ---------------------------------------------------------------------- per-process state
+_STATE: dict = {}
+
+
+def _init_process(payload: dict) -> None:
+    """Worker initializer: load models, configs and detections once per process."""
+    _STATE.clear()
+    _STATE.update(payload)
+    if _STATE.get("models") is None:
+        _STATE["models"] = load_models(payload["model_paths"], payload["obj_ids"])
+    det = payload.get("detections_path")
+    _STATE["detections"] = read_detections(det) if det is not None else None
+    _STATE["scenes"] = {}
+
+
+def _scene(job: FrameJob) -> SceneFrames:
+    key = (job.scene_id, str(job.scene_dir))
+    sc = _STATE["scenes"].get(key)
+    if sc is None:
+        sc = SceneFrames(job.scene_dir, job.scene_id, _STATE["source"], _STATE["frame_cfg"],
+                         _STATE["detections"], _STATE["gt_boxes"])  # fmt: skip
+        _STATE["scenes"][key] = sc
+    return sc
+
+
+def _load(job: FrameJob) -> LoadedFrame:
+    available = sorted(_STATE["models"])
+    only = _STATE["obj_ids"]
+    if job.scene_dir is None:
+        single: SingleFrame = _STATE["single"]
+        lf = load_single_frame(single.camera, _STATE["frame_cfg"], rgb=single.rgb,
+                               depth=single.depth, left=single.left, right=single.right,
+                               scene_id=job.scene_id, im_id=job.im_id)  # fmt: skip
+        f = lf.frame
+        dets = [d for d in (_STATE["detections"] or [])
+                if d.scene_id == job.scene_id and d.im_id == job.im_id]  # fmt: skip
+        ids = sorted({d.obj_id for d in dets}) or available
+        keep = set(available) & (set(only) if only else set(available))
+        f.objects = [i for i in ids if i in keep]
+        if _STATE["detections"] is not None:
+            from .regions import regions_from_detections
+
+            reg = regions_from_detections(dets, f.depth.shape,
+                                          _STATE["frame_cfg"].min_detection_score)  # fmt: skip
+            f.regions = {k: v for k, v in reg.items() if k in f.objects}
+        return lf
+    lf = _scene(job).load(job.im_id, available, only)
+    if lf.frame.regions and not np.array_equal(lf.R_out_cam, np.eye(3)):
+        raise InputError("regions (--detections/--gt-boxes) are not supported for raw stereo "
+                         "pairs, which are rectified on loading", field="--detections")  # fmt: skip
+    return lf
+
+
+def _frame_seed(scene_id: int, im_id: int, purpose: int, obj_id: int = 0) -> np.random.Generator:
+    ss = np.random.SeedSequence(_STATE["seed"], spawn_key=(scene_id, im_id, purpose, obj_id))
+    return np.random.default_rng(ss)
+
+
+def _npz_bytes(arrays: dict) -> bytes:
+    b = io.BytesIO()
+    np.savez(b, **arrays)
+    return b.getvalue()
+
+
+def _matches_arrays(matches: dict, K: np.ndarray) -> dict:
+    def arr(key, shape, dtype=np.float64):
+        v = matches.get(key) if matches else None
+        return np.zeros(shape, dtype) if v is None else np.asarray(v, dtype)
+
+    return {
+        "uv": arr("uv", (0, 2)),
+        "p_obj": arr("p_obj", (0, 3)),
+        "p_cam": arr("p_cam", (0, 3)),
+        "kind": arr("kind", (0,), np.int64),
+        "K": np.asarray(K, np.float64),
+    }
+
+
+def _write_frame(job: FrameJob, lf: LoadedFrame, ests: list, time_s: float, dest: Path) -> dict:
+    """Write one frame's files into ``dest`` (a fresh folder), ``done.json`` last."""
+    from ..io.mixture_files import save_mixture, save_samples
+
+    f = lf.frame
+    rows, objects = [], []
+    feat_s = reas_s = 0.0
+    for est in sorted(ests, key=lambda e: e.obj_id):
+        oid = int(est.obj_id)
+        if oid not in f.objects:
+            raise RuntimeError(f"estimator returned object {oid}, not among the frame's "
+                               f"objects {f.objects}")  # fmt: skip
+        if oid in objects:
+            raise RuntimeError(f"estimator returned object {oid} twice")
+        objects.append(oid)
+        stem = dest / f"obj_{oid:06d}"
+        m = mixture_to_frame(est.mixture, lf.R_out_cam)
+        timings = {k: float(v) for k, v in (est.timings or {}).items()}
+        meta = dict(m.meta)
+        meta.setdefault("timings", timings)
+        meta.setdefault("trace", [])
+        meta.setdefault("features_used", len(meta["trace"]))
+        meta.update({"scene_id": job.scene_id, "im_id": job.im_id, "obj_id": oid,
+                     "source": f.source})  # fmt: skip
+        m.meta = meta
+        save_mixture(m, Path(str(stem) + ".mixture.json"))
+        if _STATE["samples"] > 0:
+            rng = _frame_seed(job.scene_id, job.im_id, _SEED_SAMPLES, oid)
+            q, t, comp = m.sample(_STATE["samples"], rng)
+            save_samples(Path(str(stem) + ".samples.csv"), q, t, comp)
+        write_bytes_atomic(Path(str(stem) + ".matches.npz"),
+                           _npz_bytes(_matches_arrays(est.matches, f.K)))  # fmt: skip
+        if _STATE["plots"]:
+            from ..plots.frame import plot_frame_posteriors
+
+            plot_frame_posteriors(
+                est.mixture, list(est.feature_mixtures or []),
+                Path(str(stem) + ".posterior.png"),
+                rng=_frame_seed(job.scene_id, job.im_id, _SEED_PLOTS, oid),
+                camera=f.K, image=f.rgb, model=_STATE["models"].get(oid),
+                title=f"scene {job.scene_id}, image {job.im_id}, object {oid}",
+            )  # fmt: skip
+        feat_s += float(timings.get("features_s", 0.0))
+        reas_s += float(timings.get("reasoning_s", 0.0))
+        mp = mode_pose(m)
+        if mp is not None:
+            w, R, t = mp
+            rows.append({"obj_id": oid, "score": w, "R": R.reshape(-1).tolist(),
+                         "t_mm": (t * MM).tolist()})  # fmt: skip
+    done = {
+        "format": "mpgpose.done/1",
+        "scene_id": job.scene_id,
+        "im_id": job.im_id,
+        "source": f.source,
+        "objects": objects,
+        "time_s": time_s,
+        "features_s": feat_s,
+        "reasoning_s": reas_s,
+        "results": rows,
+    }
+    write_text_atomic(dest / DONE_JSON, json.dumps(done, indent=1) + "\n")
+    return done
+
+
+def process_frame(job: FrameJob) -> dict:
+    """Estimate and write one frame; never raises: returns a status record.
+
+    The record has ``scene_id``, ``im_id``, ``status`` (``done``/``failed``), ``reason``,
+    ``user_error``, ``objects``, ``time_s``, ``features_s``, ``reasoning_s``, ``results``.
+    """
+    out = Path(_STATE["out"])
+    final = frame_dir(out, job.scene_id, job.im_id)
+    tmp = None
+    rec = {"scene_id": job.scene_id, "im_id": job.im_id}
+    try:
+        t0 = time.perf_counter()
+        lf = _load(job)
+        rng = _frame_seed(job.scene_id, job.im_id, _SEED_ESTIMATE)
+        ests = _STATE["estimator"].estimate_frame(lf.frame, _STATE["models"],
+                                                  _STATE["est_cfg"], rng)  # fmt: skip
+        time_s = time.perf_counter() - t0
+        final.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent))
+        done = _write_frame(job, lf, list(ests), time_s, tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)
+        if final.exists():  # an unfinished folder from elsewhere (never one with done.json)
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+        tmp = None
+        rec.update(done)
+        rec.update({"status": "done", "reason": ""})
+    except Exception as exc:  # recorded, the caller decides whether to stop
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if not isinstance(exc, MpgposeError):
+            reason = f"{type(exc).__name__}: {reason}"
+        rec.update({"status": "failed", "reason": reason,
+                    "user_error": isinstance(exc, MpgposeError), "objects": []})  # fmt: skip
+        if _STATE.get("debug"):
+            rec["traceback"] = traceback.format_exc()
+    finally:
+        if tmp is not None:
+            shutil.rmtree(tmp, ignore_errors=True)
+    return rec
+
+
+# ---------------------------------------------------------------------- planning
+def plan_frames(opts: RunOptions, frame_cfg: FrameConfig, detections) -> list[FrameJob]:
+    """The frames to process, in order; validates folders, ids and input files."""
+    if opts.single is not None:
+        s = opts.single
+        for name, p in (("--camera", s.camera), ("--rgb", s.rgb), ("--depth", s.depth),
+                        ("--left", s.left), ("--right", s.right)):  # fmt: skip
+            if p is not None and not Path(p).is_file():
+                raise InputError("file not found", file=str(p), field=name)
+        return [FrameJob(s.scene_id, s.im_id, None)]
+    jobs = []
+    seen_ids: set[int] = set()
+    for sc in list_scenes(opts.dataset):
+        frames = SceneFrames(sc.path, sc.scene_id, opts.source, frame_cfg, detections,
+                             opts.gt_boxes)  # fmt: skip
+        ids = frames.im_ids
+        seen_ids.update(ids)
+        if opts.im_ids:
+            ids = [i for i in ids if i in set(opts.im_ids)]
+        jobs += [FrameJob(sc.scene_id, i, sc.path) for i in ids]
+    if opts.im_ids:
+        missing = sorted(set(opts.im_ids) - seen_ids)
+        if missing:
+            raise InputError(f"image ids {missing} are in no scene_camera.json", field="--im-id")
+    if opts.max_frames is not None:
+        jobs = jobs[: opts.max_frames]
+    if not jobs:
+        raise InputError("no frames to process", file=str(opts.dataset))
+    scenes = {}
+    for j in jobs:  # the files each frame reads must exist
+        sf = scenes.get(j.scene_dir) or SceneFrames(
+            j.scene_dir, j.scene_id, opts.source, frame_cfg, detections, opts.gt_boxes
+        )
+        scenes[j.scene_dir] = sf
+        for p in sf.input_paths(j.im_id):
+            if not p.is_file():
+                raise InputError("image not found", file=str(p))
+    return jobs
+
+
+def _validate(opts: RunOptions) -> None:
+    if (opts.dataset is None) == (opts.single is None):
+        raise InputError("give a DATASET or a single frame (--rgb/--depth or --left/--right "
+                         "with --camera), not both or neither", field="DATASET")  # fmt: skip
+    if opts.dataset is not None and not Path(opts.dataset).exists():
+        raise InputError("dataset folder not found", file=str(opts.dataset))
+    if not opts.models:
+        raise InputError("at least one --model is needed", field="--model")
+    if opts.detections is not None and opts.gt_boxes:
+        raise InputError("give --detections or --gt-boxes, not both", field="--gt-boxes")
+    if opts.gt_boxes and opts.single is not None:
+        raise InputError("--gt-boxes needs a DATASET (scene_gt_info.json)", field="--gt-boxes")
+    for name, v, lo in (("--samples", opts.samples, 0), ("--seed", opts.seed, 0),
+                        ("--workers", opts.workers, 1)):  # fmt: skip
+        if v < lo:
+            raise InputError(f"must be >= {lo}, got {v}", field=name)
+    if opts.max_frames is not None and opts.max_frames < 1:
+        raise InputError(f"must be >= 1, got {opts.max_frames}", field="--max-frames")
+    out = Path(opts.out)
+    if out.exists() and not out.is_dir():
+        raise InputError("output path exists and is not a folder", file=str(out))
+
+
+# ---------------------------------------------------------------------- run files
+def _finished_frames(out: Path) -> dict[tuple[int, int], dict]:
+    """``(scene_id, im_id) -> done.json`` of every finished frame under ``OUT/frames``."""
+    res = {}
+    fdir = out / "frames"
+    if not fdir.is_dir():
+        return res
+    for d in sorted(fdir.iterdir()):
+        p = d / DONE_JSON
+        parts = d.name.split("_")
+        if len(parts) != 2 or not all(x.isdigit() for x in parts) or not p.is_file():
+            continue
+        try:
+            doc = json.loads(p.read_text(encoding="utf-8"))
+        except json.JSONDecodeError:
+            continue  # cannot happen with atomic writes; treat as unfinished
+        res[(int(parts[0]), int(parts[1]))] = doc
+    return res
+
+
+def results_csv_text(finished: dict[tuple[int, int], dict]) -> str:
+    """BOP results CSV of all finished frames, sorted by (scene_id, im_id, obj_id)."""
+    lines = [RESULTS_HEADER]
+    for (sid, iid), doc in sorted(finished.items()):
+        for r in sorted(doc.get("results", []), key=lambda r: r["obj_id"]):
+            R = " ".join(_num(x) for x in r["R"])
+            t = " ".join(_num(x) for x in r["t_mm"])
+            lines.append(f"{sid},{iid},{r['obj_id']},{_num(r['score'])},{R},{t},"
+                         f"{_num(doc.get('time_s', -1.0))}")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _old_status(out: Path) -> dict[tuple[int, int], dict]:
+    p = out / STATUS_JSON
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+        return {(int(f["scene_id"]), int(f["im_id"])): f for f in doc.get("frames", [])}
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return {}
+
+
+def _stats(x: list[float]) -> dict:
+    if not x:
+        return {"n": 0}
+    a = np.asarray(x, float)
+    return {"n": int(a.size), "min": float(a.min()), "median": float(np.median(a)),
+            "mean": float(a.mean()), "max": float(a.max())}  # fmt: skip
+
+
+def _write_run_files(out: Path, opts: RunOptions, records: dict, skipped: set, n_planned: int,
+                     est_cfg, frame_cfg: FrameConfig, wall_s: float) -> dict:  # fmt: skip
+    finished = _finished_frames(out)
+    write_text_atomic(out / RESULTS_CSV, results_csv_text(finished))
+    status = _old_status(out)
+    for key, doc in finished.items():
+        status[key] = {"scene_id": key[0], "im_id": key[1], "status": "done", "reason": "",
+                       "objects": list(doc.get("objects", []))}  # fmt: skip
+        if key in skipped:
+            status[key]["resumed"] = True
+    for key, rec in records.items():
+        if rec["status"] == "failed":
+            entry = {"scene_id": key[0], "im_id": key[1], "status": "failed",
+                     "reason": rec["reason"], "objects": []}  # fmt: skip
+            if "traceback" in rec:
+                entry["traceback"] = rec["traceback"]
+            status[key] = entry
+    frames = [status[k] for k in sorted(status)]
+    write_text_atomic(
+        out / STATUS_JSON,
+        json.dumps({"format": "mpgpose.status/1", "frames": frames}, indent=1) + "\n",
+    )
+    done_now = [r for r in records.values() if r["status"] == "done"]
+    failed_now = [r for r in records.values() if r["status"] == "failed"]
+    weights = [r["score"] for d in finished.values() for r in d.get("results", [])]
+    n_obj = sum(len(d.get("objects", [])) for d in finished.values())
+    n_found = sum(len(d.get("results", [])) for d in finished.values())
+    settings = {
+        "dataset": None if opts.dataset is None else str(opts.dataset),
+        "single": None if opts.single is None else {k: None if v is None else str(v)
+                                                    for k, v in vars(opts.single).items()},
+        "model": str(opts.models[0]),
+        "models": [str(m) for m in opts.models],
+        "config": None if opts.config is None else str(opts.config),
+        "obj_ids": opts.obj_ids or None,
+        "source": opts.source,
+        "detections": None if opts.detections is None else str(opts.detections),
+        "gt_boxes": opts.gt_boxes,
+        "samples": opts.samples,
+        "seed": opts.seed,
+        "workers": opts.workers,
+        "keep_going": opts.keep_going,
+        "plots": opts.plots,
+        "max_frames": opts.max_frames,
+        "im_ids": opts.im_ids or None,
+        "frames": frame_cfg.to_dict(),
+        "estimator": _plain(est_cfg),
+    }  # fmt: skip
+    doc = {
+        "format": "mpgpose.summary/1",
+        "counts": {
+            "planned": n_planned,
+            "done": len(done_now),
+            "failed": len(failed_now),
+            "skipped": len(skipped),
+            "not_run": n_planned - len(done_now) - len(failed_now) - len(skipped),
+            "finished_in_out": len(finished),
+            "objects": n_obj,
+            "objects_with_mode": n_found,
+        },
+        "timings": {
+            "wall_s": wall_s,
+            "frame_s": _stats([r["time_s"] for r in done_now]),
+            "features_s": _stats([r["features_s"] for r in done_now]),
+            "reasoning_s": _stats([r["reasoning_s"] for r in done_now]),
+        },
+        "mode_weight": _stats(weights),
+        "failures": [{"scene_id": r["scene_id"], "im_id": r["im_id"], "reason": r["reason"]}
+                     for r in failed_now],
+        "settings": settings,
+    }  # fmt: skip
+    write_text_atomic(out / SUMMARY_JSON, json.dumps(_plain(doc), indent=1) + "\n")
+    return doc
+
+
+def _plain(x):
+    """JSON-safe copy (dataclasses -> dicts, numpy -> lists, non-finite floats -> None)."""
+    from dataclasses import asdict, is_dataclass
+
+    if is_dataclass(x) and not isinstance(x, type):
+        return _plain(asdict(x))
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, np.generic):
+        return _plain(x.item())
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, Path):
+        return str(x)
+    if x is None or isinstance(x, bool | int | str):
+        return x
+    return repr(x)
+
+
+def format_summary(doc: dict) -> str:
+    """The table printed at the end of a run."""
+    c, t, w = doc["counts"], doc["timings"], doc["mode_weight"]
+
+    def mean(s):
+        return f"{s['mean']:.3f} s" if s.get("n") else "-"
+
+    rows = [
+        ("frames planned", str(c["planned"])),
+        ("frames done", str(c["done"])),
+        ("frames failed", str(c["failed"])),
+        ("frames skipped (already done)", str(c["skipped"])),
+        ("frames not run", str(c["not_run"])),
+        ("objects estimated (all finished frames)", str(c["objects"])),
+        ("objects with a mode (results.csv rows)", str(c["objects_with_mode"])),
+        ("mean time per frame", mean(t["frame_s"])),
+        ("  features (extraction + matching)", mean(t["features_s"])),
+        ("  reasoning (fusion)", mean(t["reasoning_s"])),
+    ]
+    if w.get("n"):
+        rows.append(("mode weight min / median / max",
+                     f"{w['min']:.3f} / {w['median']:.3f} / {w['max']:.3f}"))  # fmt: skip
+    width = max(len(a) for a, _ in rows)
+    return "\n".join(f"{a:<{width}}  {b}" for a, b in rows)
+
+
+# ---------------------------------------------------------------------- the run
+def run_estimate(opts: RunOptions, estimator: Estimator | None = None) -> RunSummary:
+    """Run ``estimate`` (see the module docstring); returns the summary.
+
+    Parameters
+    ----------
+    opts
+        :class:`RunOptions`.
+    estimator
+        The per-frame estimator; default :func:`default_estimator`. With ``workers > 1`` its
+        functions must be importable module-level functions (worker processes are spawned).
+
+    Raises
+    ------
+    InputError
+        Bad inputs, found before anything is written.
+    FrameFailed
+        A frame failed without ``keep_going`` (the run files are written first).
+    """
+    from tqdm import tqdm
+
+    t_start = time.perf_counter()
+    _validate(opts)
+    estimator = estimator or default_estimator()
+    frame_cfg = FrameConfig.from_yaml(opts.config)
+    est_cfg = estimator.load_config(opts.config)
+    detections = read_detections(opts.detections) if opts.detections is not None else None
+    jobs = plan_frames(opts, frame_cfg, detections)
+    models = load_models(opts.models, opts.obj_ids)
+    if opts.obj_ids:
+        missing = sorted(set(opts.obj_ids) - set(models))
+        if missing:
+            raise InputError(f"no --model for objects {missing} (have {sorted(models)})",
+                             field="--obj-id")  # fmt: skip
+
+    out = Path(opts.out)
+    payload = {
+        "out": str(out),
+        "model_paths": [str(p) for p in opts.models],
+        "obj_ids": list(opts.obj_ids) if opts.obj_ids else None,
+        "source": opts.source,
+        "frame_cfg": frame_cfg,
+        "est_cfg": est_cfg,
+        "estimator": estimator,
+        "detections_path": None if opts.detections is None else str(opts.detections),
+        "gt_boxes": opts.gt_boxes,
+        "single": opts.single,
+        "samples": int(opts.samples),
+        "seed": int(opts.seed),
+        "plots": opts.plots,
+        "debug": opts.debug,
+    }
+    finished = _finished_frames(out)
+    skipped = {(j.scene_id, j.im_id) for j in jobs if (j.scene_id, j.im_id) in finished}
+    todo = [j for j in jobs if (j.scene_id, j.im_id) not in skipped]
+    out.mkdir(parents=True, exist_ok=True)
+
+    records: dict[tuple[int, int], dict] = {}
+    stop: dict | None = None
+    bar = tqdm(total=len(todo), desc="estimate", unit="frame", disable=not opts.progress)
+    try:
+        if opts.workers == 1 or len(todo) <= 1:
+            _init_process({**payload, "models": models})
+            for j in todo:
+                rec = process_frame(j)
+                records[(j.scene_id, j.im_id)] = rec
+                bar.update(1)
+                if rec["status"] == "failed" and not opts.keep_going:
+                    stop = rec
+                    break
+        else:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor, as_completed
+
+            ex = ProcessPoolExecutor(max_workers=min(opts.workers, len(todo)),
+                                     mp_context=mp.get_context("spawn"),
+                                     initializer=_init_process, initargs=(payload,))  # fmt: skip
+            try:
+                futs = {ex.submit(process_frame, j): j for j in todo}
+                for fut in as_completed(futs):
+                    j = futs[fut]
+                    rec = fut.result()
+                    records[(j.scene_id, j.im_id)] = rec
+                    bar.update(1)
+                    if rec["status"] == "failed" and not opts.keep_going and stop is None:
+                        stop = rec
+                        for other in futs:
+                            other.cancel()
+            finally:
+                ex.shutdown(wait=True, cancel_futures=True)
+            if stop is not None:  # frames finishing after the failure count as done
+                first = min((r for r in records.values() if r["status"] == "failed"),
+                            key=lambda r: (r["scene_id"], r["im_id"]))  # fmt: skip
+                stop = first
+    finally:
+        bar.close()
+        _STATE.clear()
+    doc = _write_run_files(out, opts, records, skipped, len(jobs), est_cfg, frame_cfg,
+                           time.perf_counter() - t_start)  # fmt: skip
+    if stop is not None:
+        raise FrameFailed(stop["scene_id"], stop["im_id"], stop["reason"],
+                          bool(stop.get("user_error")), stop.get("traceback", ""))  # fmt: skip
+    return RunSummary(doc, [r for r in records.values() if r["status"] == "failed"])
