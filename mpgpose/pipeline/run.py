@@ -410,9 +410,10 @@ def process_frame(job: FrameJob) -> dict:
         rec.update(done)
         rec.update({"status": "done", "reason": ""})
     except Exception as exc:  # recorded, the caller decides whether to stop
-        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        if not isinstance(exc, MpgposeError):
-            reason = f"{type(exc).__name__}: {reason}"
+        text = str(exc).splitlines()[0] if str(exc).strip() else ""
+        reason = text if isinstance(exc, MpgposeError) else type(exc).__name__
+        if text and not isinstance(exc, MpgposeError):
+            reason = f"{reason}: {text}"
         rec.update({"status": "failed", "reason": reason,
                     "user_error": isinstance(exc, MpgposeError), "objects": []})  # fmt: skip
         if _STATE.get("debug"):
@@ -424,15 +425,17 @@ def process_frame(job: FrameJob) -> dict:
 
 
 # ---------------------------------------------------------------------- planning
-def plan_frames(opts: RunOptions, frame_cfg: FrameConfig, detections) -> list[FrameJob]:
-    """The frames to process, in order; validates folders, ids and input files."""
+def plan_frames(
+    opts: RunOptions, frame_cfg: FrameConfig, detections
+) -> tuple[list[FrameJob], dict[Path, SceneFrames]]:
+    """The frames to process, in order, and their scenes; validates folders, ids, input files."""
     if opts.single is not None:
         s = opts.single
         for name, p in (("--camera", s.camera), ("--rgb", s.rgb), ("--depth", s.depth),
                         ("--left", s.left), ("--right", s.right)):  # fmt: skip
             if p is not None and not Path(p).is_file():
                 raise InputError("file not found", file=str(p), field=name)
-        return [FrameJob(s.scene_id, s.im_id, None)]
+        return [FrameJob(s.scene_id, s.im_id, None)], {}
     jobs = []
     seen_ids: set[int] = set()
     for sc in list_scenes(opts.dataset):
@@ -460,7 +463,7 @@ def plan_frames(opts: RunOptions, frame_cfg: FrameConfig, detections) -> list[Fr
         for p in sf.input_paths(j.im_id):
             if not p.is_file():
                 raise InputError("image not found", file=str(p))
-    return jobs
+    return jobs, scenes
 
 
 def _validate(opts: RunOptions) -> None:
@@ -682,17 +685,22 @@ def run_estimate(opts: RunOptions, estimator: Estimator | None = None) -> RunSum
 
     t_start = time.perf_counter()
     _validate(opts)
-    estimator = estimator or default_estimator()
     frame_cfg = FrameConfig.from_yaml(opts.config)
-    est_cfg = estimator.load_config(opts.config)
     detections = read_detections(opts.detections) if opts.detections is not None else None
-    jobs = plan_frames(opts, frame_cfg, detections)
+    jobs, scenes = plan_frames(opts, frame_cfg, detections)
     models = load_models(opts.models, opts.obj_ids)
     if opts.obj_ids:
         missing = sorted(set(opts.obj_ids) - set(models))
         if missing:
             raise InputError(f"no --model for objects {missing} (have {sorted(models)})",
                              field="--obj-id")  # fmt: skip
+    if scenes and not any(scenes[j.scene_dir].objects(j.im_id, sorted(models), opts.obj_ids)
+                          for j in jobs):  # fmt: skip
+        gt_ids = sorted({p.obj_id for sf in scenes.values() for v in sf.gt.values() for p in v})
+        raise InputError(f"no planned frame shows an object with a model (dataset objects "
+                         f"{gt_ids}, models {sorted(models)})", field="--model")  # fmt: skip
+    estimator = estimator or default_estimator()
+    est_cfg = estimator.load_config(opts.config)
 
     out = Path(opts.out)
     payload = {
