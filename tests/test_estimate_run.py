@@ -395,3 +395,50 @@ def test_missing_image_detected_before_writing(tmp_path):
     with pytest.raises(InputError, match="000004.png"):
         run_estimate(opts(tmp_path / "o", dataset=scene), estimator(scene))
     assert not (tmp_path / "o").exists()
+
+
+def test_plots_written_next_to_mixture(tmp_path):
+    out = tmp_path / "o"
+    run_estimate(opts(out, max_frames=1, plots=True), estimator())
+    png = out / "frames" / "000000_000000" / "obj_000001.posterior.png"
+    assert png.is_file() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_raw_stereo_calibration_is_rectified(tmp_path):
+    scene = tmp_path / "raw"
+    scene.mkdir()
+    for sub in ("left", "right"):
+        (scene / sub).mkdir()
+        shutil.copy(image_path(STEREO, sub, 0), scene / sub / "000000.png")
+    cam = read_scene_camera(STEREO / "scene_camera.json")[0]
+    K = cam.K.reshape(-1).tolist()
+    entry = {"cam_K": K, "depth_scale": 1.0, "K1": K, "K2": K, "D1": [0.0] * 5,
+             "D2": [0.0] * 5, "R": np.eye(3).reshape(-1).tolist(),
+             "T": [-cam.baseline * 1000, 0.0, 0.0]}  # fmt: skip
+    (scene / "scene_camera.json").write_text(json.dumps({"0": entry}))
+    lf = SceneFrames(scene, 0).load(0, [1])
+    assert lf.frame.source == "stereo"
+    np.testing.assert_allclose(lf.R_out_cam, np.eye(3), atol=1e-9)
+    gt = read_depth(image_path(STEREO, "depth", 0), 1.0)
+    mask = cv2.imread(str(STEREO / "mask_visib" / "000000_000000.png"), 0) > 0
+    v = mask & (gt > 0) & np.isfinite(lf.frame.depth)
+    assert v.sum() > 0.4 * mask.sum() and np.median(np.abs(lf.frame.depth[v] - gt[v])) < 0.004
+
+
+def test_mixture_to_frame_is_exact_for_components():
+    from scipy.spatial.transform import Rotation
+
+    from mpgpose.geometry import matrix_to_quat, qmul
+
+    rng = np.random.default_rng(1)
+    R = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()
+    A = rng.standard_normal((2, 6, 6)) * 0.05
+    cov = A @ np.swapaxes(A, 1, 2) + 1e-3 * np.eye(6)
+    qs = Rotation.random(2, random_state=2).as_quat()[:, [3, 0, 1, 2]]
+    m = MPG.from_weights(qs, rng.standard_normal((2, 6)) * 0.1, cov, [0.3, 0.7])
+    m2 = run_mod.mixture_to_frame(m, R)
+    q, t, _ = m.sample(50, rng)
+    r = matrix_to_quat(R)
+    np.testing.assert_allclose(m2.log_pdf(qmul(np.broadcast_to(r, q.shape), q), t @ R.T),
+                               m.log_pdf(q, t), rtol=1e-9, atol=1e-9)  # fmt: skip
+    assert run_mod.mode_pose(m2)[0] == pytest.approx(0.7)
