@@ -65,11 +65,22 @@ def chart_change_jacobian(d: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def gibbs_to_matrix(x: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation with Gibbs vector ``x (..., 3)``."""
+    """Rotation matrix of the rotation with Gibbs vector ``x (..., 3)``.
+
+    ``R = I + 2 ([x]× + x xᵀ − |x|² I) / (1 + |x|²)`` (using ``[x]×² = x xᵀ − |x|² I``).
+    """
     x = np.asarray(x, dtype=float)
     n2 = np.sum(x * x, axis=-1)[..., None, None]
-    sx = skew(x)
-    return np.eye(3) + 2.0 * (sx + sx @ sx) / (1.0 + n2)
+    outer = x[..., :, None] * x[..., None, :]
+    return np.eye(3) + 2.0 * (skew(x) + outer - n2 * np.eye(3)) / (1.0 + n2)
+
+
+def gibbs_rotate(x: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``R(x) v = v + 2 (x×v + x×(x×v)) / (1+|x|²)`` without forming matrices; broadcasts."""
+    x = np.asarray(x, dtype=float)
+    v = np.asarray(v, dtype=float)
+    xv = np.cross(x, v)
+    return v + 2.0 * (xv + np.cross(x, xv)) / (1.0 + np.sum(x * x, axis=-1, keepdims=True))
 
 
 def rotated_vector_jacobian(x: np.ndarray, v: np.ndarray) -> np.ndarray:

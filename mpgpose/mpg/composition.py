@@ -20,10 +20,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import linalg as la
 from ..errors import ValidationError
 from ..geometry import (
     gibbs_compose,
     gibbs_compose_jacobians,
+    gibbs_rotate,
     gibbs_to_matrix,
     matrix_to_quat,
     qmul,
@@ -51,14 +53,22 @@ def _as_exact_pose(x) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def _split_wide(
-    m_t, m_mean, m_cov, m_lw, lever: np.ndarray, extra_sd: np.ndarray, tolerance: float
-):
+    m_t, m_mean, m_cov, m_lw, lever: np.ndarray, extra_sd: np.ndarray, tolerance: float,
+    max_pieces: int = 20_000,
+):  # fmt: skip
     """Split wide components (per-component lever arms ``(K,3)``), re-centre the pieces."""
     trans_sd = np.sqrt(np.maximum(np.linalg.eigvalsh(m_cov[:, 3:, 3:])[:, 0], 0.0) + extra_sd**2)
     sig = lever_split_factors(m_cov, lever, trans_sd, tolerance)
+    # Keep the total within a budget: relax the tolerance until the pieces fit.
+    for _ in range(20):
+        per_axis = np.where(sig < 1.0, np.minimum(2 * np.ceil(2.5 / sig) + 1, 15), 1)
+        if np.sum(np.prod(per_axis, axis=1)) <= max_pieces:
+            break
+        tolerance *= 2.0
+        sig = lever_split_factors(m_cov, lever, trans_sd, tolerance)
     need = np.any(sig < 1.0, axis=1)
     if not need.any():
-        return m_t, m_mean, m_cov, m_lw
+        return m_t, m_mean, m_cov, m_lw, np.arange(len(m_t))
     mean_s, cov_s, lw_s, parent = split_components(m_mean[need], m_cov[need], m_lw[need], sig[need])
     # Pieces stay in their parent's chart: re-centring them would linearize a chart change of a
     # still-wide Gaussian (the unsplit axes), which costs more accuracy than it buys.
@@ -69,6 +79,7 @@ def _split_wide(
         np.concatenate([m_mean[keep], mean_s]),
         np.concatenate([m_cov[keep], cov_s]),
         np.concatenate([m_lw[keep], lw_s]),
+        np.concatenate([np.nonzero(keep)[0], np.nonzero(need)[0][parent]]),
     )
 
 
@@ -81,7 +92,7 @@ def unscented_in_rotation(a: np.ndarray, S_aa: np.ndarray, f) -> tuple:
     gives ``f(a)``, zero covariance and ``F = 0``.
     """
     jitter = 1e-300 + 1e-18 * np.trace(S_aa, axis1=1, axis2=2)[:, None, None]
-    L = np.linalg.cholesky(S_aa + jitter * np.eye(3))
+    L = la.cholesky(S_aa + jitter * np.eye(3))
     offsets = np.sqrt(3.0) * np.concatenate([np.swapaxes(L, 1, 2), -np.swapaxes(L, 1, 2)], axis=1)
     a_s = a[:, None, :] + offsets  # (P,6,3)
     y = f(a_s)  # (P,6,d)
@@ -90,11 +101,7 @@ def unscented_in_rotation(a: np.ndarray, S_aa: np.ndarray, f) -> tuple:
     cov = np.einsum("psi,psj->pij", dev, dev) / 6.0
     c_fa = np.einsum("psi,psj->pij", dev, offsets) / 6.0
     # F = C_fa S_aa⁻¹ via the Cholesky factor (jittered, so exact rotations give F = 0).
-    F = np.swapaxes(
-        np.linalg.solve(
-            np.swapaxes(L, 1, 2), np.linalg.solve(L, np.swapaxes(c_fa, 1, 2))
-        ), 1, 2
-    )  # fmt: skip
+    F = np.swapaxes(la.cho_solve(L, np.swapaxes(c_fa, 1, 2)), 1, 2)
     return mean, cov, F
 
 
@@ -115,6 +122,76 @@ def _compose_uniform_box(X: MPG | None, Y: MPG | None, qX, tX, qY, tY) -> Box | 
     lo = np.min([b[0] for b in boxes], axis=0)
     hi = np.max([b[1] for b in boxes], axis=0)
     return Box(lo, hi)
+
+
+def compose_pair_arrays(
+    pX: np.ndarray, mX: np.ndarray, SX: np.ndarray, pY: np.ndarray, mY: np.ndarray, SY: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Compose aligned component pairs ``X_p ∘ Y_p`` (``P`` pairs, batch first).
+
+    Rotation of X by unscented moments (:func:`unscented_in_rotation`), X's translation
+    linearly, Y to first order at X's rotation mean. Returns ``tangent (P,4)``, ``mean (P,6)``
+    and ``cov (P,6,6)`` in the chart at ``p_X p_Y``. Zero covariances (exact poses) are allowed.
+    """
+    RX, RY = quat_to_matrix(pX), quat_to_matrix(pY)
+    a, SX_p = mX[:, :3], SX
+    b, muYt = mY[:, :3], mY[:, 3:]
+    n = len(pX)
+
+    def f(a_s: np.ndarray) -> np.ndarray:
+        # Exact map of X's rotation at fixed Y means: [g(R(p_Y)ᵀ a, b); R(p_X) R(a) μ_Yt].
+        u = np.einsum("pji,psj->psi", RY, a_s)
+        x = gibbs_compose(u, b[:, None, :])
+        t = np.einsum("pij,psj->psi", RX, gibbs_rotate(a_s, muYt[:, None, :]))
+        return np.concatenate([x, t], axis=-1)
+
+    f_mean, f_cov, F = unscented_in_rotation(a, SX_p[:, :3, :3], f)
+    # X's translation enters linearly: y = f(a) + E t_X + B δY with E = [0; I]; the cross
+    # covariance of f(a) with t_X follows exactly from the regression F (jointly Gaussian a, t_X).
+    E = np.zeros((n, 6, 3))
+    E[:, 3:, :] = np.eye(3)
+    cross = F @ SX_p[:, :3, 3:] @ np.swapaxes(E, 1, 2)
+    cov = f_cov + E @ SX_p[:, 3:, 3:] @ np.swapaxes(E, 1, 2) + cross + np.swapaxes(cross, 1, 2)
+    # Y enters to first order at X's rotation mean.
+    u_mean = np.einsum("pji,pj->pi", RY, a)
+    _, J_b = gibbs_compose_jacobians(u_mean, b)
+    B = np.zeros((n, 6, 6))
+    B[:, :3, :3] = J_b
+    B[:, 3:, 3:] = RX @ gibbs_to_matrix(a)
+    cov = cov + B @ SY @ np.swapaxes(B, 1, 2)
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    tangent = qmul(pX, pY)
+    mean = f_mean + np.concatenate([np.zeros((n, 3)), mX[:, 3:]], axis=1)
+    return tangent, mean, cov
+
+
+def compose_each(
+    x: MPG, q_y: np.ndarray, t_y: np.ndarray, *, split_tolerance: float = DEFAULT_SPLIT_TOLERANCE
+) -> tuple[MPG, np.ndarray]:
+    """Compose component ``k`` of ``x`` with its own exactly known pose ``(q_y[k], t_y[k])``.
+
+    The batched form of ``compose(x_k, (q_y[k], t_y[k]))`` for many features at once (feature
+    pose ∘ its taught feature-to-object transform). Wide components are split first.
+
+    Returns
+    -------
+    MPG
+        All resulting components (weights carried from ``x``, no uniform part).
+    parent : (N,)
+        Index of the component of ``x`` each result component came from.
+    """
+    K = len(x)
+    q_y = np.asarray(q_y, dtype=float).reshape(K, 4)
+    t_y = np.asarray(t_y, dtype=float).reshape(K, 3)
+    tX, mX, SX, lwX, parent = _split_wide(
+        x.tangent, x.mean, x.cov, x.log_weight, t_y, np.zeros(K), split_tolerance
+    )
+    mY = np.concatenate([np.zeros((len(parent), 3)), t_y[parent]], axis=1)
+    tangent, mean, cov = compose_pair_arrays(
+        tX, mX, SX, q_y[parent], mY, np.zeros((len(parent), 6, 6))
+    )
+    out = MPG(tangent, mean, cov, lwX - np.log(np.sum(np.exp(lwX))), -np.inf, None, {})
+    return out, parent
 
 
 def compose(x, y, *, split_tolerance: float = DEFAULT_SPLIT_TOLERANCE, reduce=False) -> MPG:
@@ -163,39 +240,11 @@ def compose(x, y, *, split_tolerance: float = DEFAULT_SPLIT_TOLERANCE, reduce=Fa
         jmax = np.argmax(np.linalg.norm(mY[:, 3:], axis=1))
         lever = np.broadcast_to(mY[jmax, 3:], (len(tX_), 3))
         extra = np.full(len(tX_), np.sqrt(np.min(np.linalg.eigvalsh(SY[:, 3:, 3:])[:, 0])))
-        tX_, mX, SX, lwX = _split_wide(tX_, mX, SX, lwX, lever, extra, split_tolerance)
+        tX_, mX, SX, lwX, _ = _split_wide(tX_, mX, SX, lwX, lever, extra, split_tolerance)
     KX, KY = len(tX_), len(tY_)
     ii, jj = np.meshgrid(np.arange(KX), np.arange(KY), indexing="ij")
     ii, jj = ii.ravel(), jj.ravel()
-    pX, pY = tX_[ii], tY_[jj]
-    RX, RY = quat_to_matrix(pX), quat_to_matrix(pY)
-    a, SX_p = mX[ii, :3], SX[ii]
-    b, muYt = mY[jj, :3], mY[jj, 3:]
-
-    def f(a_s: np.ndarray) -> np.ndarray:
-        # Exact map of X's rotation at fixed Y means: [g(R(p_Y)ᵀ a, b); R(p_X) R(a) μ_Yt].
-        u = np.einsum("pji,psj->psi", RY, a_s)
-        x = gibbs_compose(u, b[:, None, :])
-        t = np.einsum("psij,pj->psi", RX[:, None] @ gibbs_to_matrix(a_s), muYt)
-        return np.concatenate([x, t], axis=-1)
-
-    f_mean, f_cov, F = unscented_in_rotation(a, SX_p[:, :3, :3], f)
-    # X's translation enters linearly: y = f(a) + E t_X + B δY with E = [0; I]; the cross
-    # covariance of f(a) with t_X follows exactly from the regression F (jointly Gaussian a, t_X).
-    E = np.zeros((ii.size, 6, 3))
-    E[:, 3:, :] = np.eye(3)
-    cross = F @ SX_p[:, :3, 3:] @ np.swapaxes(E, 1, 2)
-    cov = f_cov + E @ SX_p[:, 3:, 3:] @ np.swapaxes(E, 1, 2) + cross + np.swapaxes(cross, 1, 2)
-    # Y enters to first order at X's rotation mean.
-    u_mean = np.einsum("pji,pj->pi", RY, a)
-    _, J_b = gibbs_compose_jacobians(u_mean, b)
-    B = np.zeros((ii.size, 6, 6))
-    B[:, :3, :3] = J_b
-    B[:, 3:, 3:] = RX @ gibbs_to_matrix(a)
-    cov = cov + B @ SY[jj] @ np.swapaxes(B, 1, 2)
-    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
-    tangent = qmul(pX, pY)
-    mean = f_mean + np.concatenate([np.zeros((ii.size, 3)), mX[ii, 3:]], axis=1)
+    tangent, mean, cov = compose_pair_arrays(tX_[ii], mX[ii], SX[ii], tY_[jj], mY[jj], SY[jj])
     lw = lwX[ii] + lwY[jj]
     # Probability that neither side is the uniform: components get that mass (already in lw).
     log_u = -np.inf
@@ -223,7 +272,7 @@ def inverse(m: MPG, *, split_tolerance: float = DEFAULT_SPLIT_TOLERANCE) -> MPG:
     t_, mu, S = m.tangent, m.mean, m.cov
     lw = m.log_weight
     lever = rotate(t_ * np.array([1, -1, -1, -1]), mu[:, 3:])
-    t_, mu, S, lw = _split_wide(t_, mu, S, lw, lever, np.zeros(len(t_)), split_tolerance)
+    t_, mu, S, lw, _ = _split_wide(t_, mu, S, lw, lever, np.zeros(len(t_)), split_tolerance)
     pc = t_ * np.array([1.0, -1.0, -1.0, -1.0])
     Rp = quat_to_matrix(t_)
     a = mu[:, :3]

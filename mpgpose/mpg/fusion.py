@@ -9,7 +9,8 @@ For every pair of components ``(i, j)`` (all pairs at once, batch-first):
 3. Gaussian product: ``N(y; m1, S1) N(y; m2, S2) = N(m1; m2, S1+S2) N(y; m, S)``.
 4. Mass ``c = w_A w_B N(m1; m2, S1+S2) |det J|⁻¹ Z(m, S) / (Z_A Z_B)``.
 5. Iterated linearization: ``x_lin`` starts at A's mean (the data, never the identity) and moves to
-   the posterior mean for ``iterations`` rounds.
+   the posterior mean for ``iterations`` rounds (fewer once it stops moving). Pairs whose mass
+   after the first round is negligible against the best pair (``gate``) are dropped then.
 6. Re-center the result on its mode; the uniform component multiplies like any proper density:
    ``u_A · pg_j`` keeps ``pg_j`` with mass ``w0 w_j / (π² V_A)`` (the box is taken to contain the
    component), ``u_A · u_B`` is uniform on the box intersection.
@@ -22,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import logsumexp
 
+from .. import linalg as la
 from ..errors import ValidationError
 from ..geometry import chart_change, chart_change_jacobian, to_chart
 from .mixture import LOG_PI2, MPG, Box
@@ -29,6 +31,35 @@ from .normalization import log_normalizer
 from .recenter import recenter_arrays
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+DEFAULT_GATE = 25.0
+
+
+def _product_in_chart_a(d, x_lin, mA, SA, mB, SB):
+    """One linearization of the pair products at ``x_lin``; see the module docstring."""
+    phi = chart_change(d, x_lin)
+    J = chart_change_jacobian(d, x_lin)
+    Jinv = la.inv3(J)
+    x_s = x_lin - np.einsum("pij,pj->pi", Jinv, phi - mB[:, :3])
+    # S2 = T Σ_B Tᵀ with T = blkdiag(J⁻¹, I), written blockwise.
+    S2 = np.empty_like(SB)
+    S2[:, :3, :3] = Jinv @ SB[:, :3, :3] @ np.swapaxes(Jinv, 1, 2)
+    S2[:, :3, 3:] = Jinv @ SB[:, :3, 3:]
+    S2[:, 3:, :3] = np.swapaxes(S2[:, :3, 3:], 1, 2)
+    S2[:, 3:, 3:] = SB[:, 3:, 3:]
+    m2 = np.concatenate([x_s, mB[:, 3:]], axis=1)
+    L = la.cholesky(SA + S2)
+    # Gain: m = mA + SA S⁻¹ (m2 − mA), P = SA − SA S⁻¹ SA, with S = SA + S2 = L Lᵀ.
+    W = la.solve_lower(L, SA)  # L⁻¹ SA
+    z = la.solve_lower(L, m2 - mA)  # L⁻¹ (m2 − mA)
+    m = mA + np.einsum("pji,pj->pi", W, z)
+    P = SA - np.swapaxes(W, 1, 2) @ W
+    P = 0.5 * (P + np.swapaxes(P, 1, 2))
+    log_overlap = (
+        -0.5 * np.sum(z * z, axis=1)
+        - np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+        - 3.0 * _LOG_2PI
+    )
+    return m, P, log_overlap - np.log(np.abs(la.det3(J)))
 
 
 def fuse_pairs(
@@ -39,6 +70,8 @@ def fuse_pairs(
     mB: np.ndarray,
     SB: np.ndarray,
     iterations: int = 3,
+    log_prior: np.ndarray | None = None,
+    gate: float = DEFAULT_GATE,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Products of paired PGs (``P`` pairs) in chart A.
 
@@ -48,6 +81,12 @@ def fuse_pairs(
         Tangent points ``(P,4)``, means ``(P,6)``, covariances ``(P,6,6)`` of both sides.
     iterations
         Linearization rounds (1 = plain linearization at A's mean).
+    log_prior
+        ``(P,)`` log of ``w_A w_B / (Z_A Z_B)`` per pair, used only for gating.
+    gate
+        After the first round, pairs whose log mass (with ``log_prior``) is more than ``gate``
+        nats below the best pair are dropped (mass ``-inf``): their share of the product is
+        below ``e^-gate`` each, and re-linearizing them would cost most of the time.
 
     Returns
     -------
@@ -57,54 +96,42 @@ def fuse_pairs(
         Posterior covariance.
     log_mass : (P,)
         ``log(N(m1; m2, S1+S2) |det J|⁻¹ Z(m, S))`` — the pair's unnormalized log mass before
-        the input weights and normalizers; ``-inf`` for pairs that cannot overlap (antipodal).
+        the input weights and normalizers; ``-inf`` for gated pairs and pairs that cannot
+        overlap (antipodal tangent points).
     log_z : (P,)
-        ``log Z`` of the posterior components (in chart A).
+        ``log Z`` of the posterior components (in chart A; 0 where the mass is ``-inf``).
     """
+    n_pairs = tA.shape[0]
+    m = mA.copy()
+    P = SA.copy()
+    log_mass = np.full(n_pairs, -np.inf)
+    log_z = np.zeros(n_pairs)
     with np.errstate(all="ignore"):
         d = to_chart(tB, tA)  # x_B(p_A), (P,3)
-        x_lin = mA[:, :3].copy()
-        SB_rr_t = SB
-        eye3 = np.eye(3)
-        for _ in range(max(1, iterations)):
-            phi = chart_change(d, x_lin)
-            J = chart_change_jacobian(d, x_lin)
-            Jinv = np.linalg.inv(J)
-            x_s = x_lin - np.einsum("pij,pj->pi", Jinv, phi - mB[:, :3])
-            T = np.zeros_like(SB)
-            T[:, :3, :3] = Jinv
-            T[:, 3:, 3:] = eye3
-            S2 = T @ SB_rr_t @ np.swapaxes(T, 1, 2)
-            m2 = np.concatenate([x_s, mB[:, 3:]], axis=1)
-            S = SA + S2
-            S = 0.5 * (S + np.swapaxes(S, 1, 2))
-            L = np.linalg.cholesky(S)
-            # Gain K = SA S⁻¹ via Cholesky solves; posterior m = mA + K (m2 − mA), P = SA − K SA.
-            resid = m2 - mA
-            Kt = np.linalg.solve(np.swapaxes(L, 1, 2), np.linalg.solve(L, SA))  # S⁻¹ SA
-            m = mA + np.einsum("pji,pj->pi", Kt, resid)
-            P = SA - np.swapaxes(Kt, 1, 2) @ SA
-            P = 0.5 * (P + np.swapaxes(P, 1, 2))
-            x_lin = m[:, :3]
-        z = np.linalg.solve(L, resid[..., None])[..., 0]
-        log_overlap = (
-            -0.5 * np.sum(z * z, axis=1)
-            - np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
-            - 3.0 * _LOG_2PI
-        )
-        log_det_J = np.log(np.abs(np.linalg.det(J)))
-        log_z = log_normalizer(m[:, :3], P[:, :3, :3])
-        log_mass = log_overlap - log_det_J + log_z
-    bad = ~np.isfinite(log_mass) | ~np.isfinite(m).all(axis=1) | ~np.isfinite(P).all(axis=(1, 2))
-    if bad.any():
-        log_mass = np.where(bad, -np.inf, log_mass)
-        m = np.where(bad[:, None], mA, m)
-        P = np.where(bad[:, None, None], SA, P)
-        log_z = np.where(bad, 0.0, log_z)
+        m1, P1, lm1 = _product_in_chart_a(d, mA[:, :3], mA, SA, mB, SB)
+        ok = np.isfinite(lm1) & np.isfinite(m1).all(axis=1) & np.isfinite(P1).all(axis=(1, 2))
+        score = lm1 + (0.0 if log_prior is None else log_prior)
+        if ok.any():
+            ok &= score >= np.max(score[ok]) - gate
+        idx = np.nonzero(ok)[0]
+        mi, Pi, lmi = m1[idx], P1[idx], lm1[idx]
+        dA, mAi, SAi, mBi, SBi = d[idx], mA[idx], SA[idx], mB[idx], SB[idx]
+        for _ in range(max(1, iterations) - 1):
+            x_prev = mi[:, :3]
+            mi, Pi, lmi = _product_in_chart_a(dA, x_prev, mAi, SAi, mBi, SBi)
+            if np.max(np.abs(mi[:, :3] - x_prev), initial=0.0) < 1e-12:
+                break  # converged: further rounds would not move the linearization point
+        lzi = log_normalizer(mi[:, :3], Pi[:, :3, :3])
+        lmi = lmi + lzi
+    good = np.isfinite(lmi) & np.isfinite(mi).all(axis=1) & np.isfinite(Pi).all(axis=(1, 2))
+    idx, mi, Pi, lmi, lzi = idx[good], mi[good], Pi[good], lmi[good], lzi[good]
+    m[idx], P[idx], log_mass[idx], log_z[idx] = mi, Pi, lmi, lzi
     return m, P, log_mass, log_z
 
 
-def fuse(a: MPG, b: MPG, *, iterations: int = 3, reduce: bool | dict = True) -> MPG:
+def fuse(
+    a: MPG, b: MPG, *, iterations: int = 3, reduce: bool | dict = True, gate: float = DEFAULT_GATE
+) -> MPG:
     """Normalized product of two pose mixtures: the posterior of independent evidence.
 
     Parameters
@@ -113,6 +140,9 @@ def fuse(a: MPG, b: MPG, *, iterations: int = 3, reduce: bool | dict = True) -> 
         Mixtures over the same pose (same reference frame).
     iterations
         Rounds of iterated linearization of the chart change (default 3).
+    gate
+        Pairs more than ``gate`` nats below the best pair after the first round are dropped
+        (each carries less than ``e^-gate`` of the best pair's mass).
     reduce
         ``True`` (default) reduces the result with the default settings of
         :func:`mpgpose.mpg.reduction.reduce`; a dict passes its own settings; ``False`` keeps
@@ -134,10 +164,12 @@ def fuse(a: MPG, b: MPG, *, iterations: int = 3, reduce: bool | dict = True) -> 
     ia, ib = ia.ravel(), ib.ravel()
     parts_t, parts_m, parts_c, parts_lw = [], [], [], []
     if ia.size:
+        log_prior = a.log_weight[ia] + b.log_weight[ib] - a.log_z[ia] - b.log_z[ib]
         m, P, log_mass, _ = fuse_pairs(
-            a.tangent[ia], a.mean[ia], a.cov[ia], b.tangent[ib], b.mean[ib], b.cov[ib], iterations
-        )
-        lw = a.log_weight[ia] + b.log_weight[ib] + log_mass - a.log_z[ia] - b.log_z[ib]
+            a.tangent[ia], a.mean[ia], a.cov[ia], b.tangent[ib], b.mean[ib], b.cov[ib],
+            iterations, log_prior, gate,
+        )  # fmt: skip
+        lw = log_prior + log_mass
         parts_t.append(a.tangent[ia])
         parts_m.append(m)
         parts_c.append(P)

@@ -10,10 +10,8 @@ exponential sum ``(1+r²)⁻² ≈ Σ_i a_i exp(−b_i r²)`` each term has the 
     I_i = a_i det(I₃ + 2 b_i Σ_rr)^(−1/2) exp(−½ μ_rᵀ (Σ_rr + I/(2 b_i))⁻¹ μ_r),   Z ≈ Σ_i I_i.
 
 (The seed paper prints ``(2π)³ / det(2bR + Σ⁻¹)``: the determinant belongs under a square root and
-the Gaussian's own normalization must be included.) In the eigenbasis ``Σ_rr = U diag(λ) Uᵀ``,
-``ν = Uᵀ μ_r``, every term costs a few flops:
-
-    log I_i = log a_i − ½ Σ_j log(1 + 2 b_i λ_j) − Σ_j b_i ν_j² / (1 + 2 b_i λ_j).
+the Gaussian's own normalization must be included.) Every term costs a few scalar flops once the
+invariants of ``Σ_rr`` are known (see :func:`log_normalizer_terms`).
 
 Which coefficient set is used is a setting: :func:`set_coefficients` (a name under
 ``configs/normalizer/`` or a YAML path), or the environment variable ``MPGPOSE_NORMALIZER``; the
@@ -69,21 +67,40 @@ def active_coefficients_name() -> str:
 def log_normalizer_terms(
     mean_r: np.ndarray, cov_rr: np.ndarray, coefficients: tuple | None = None
 ) -> np.ndarray:
-    """Per-term log masses ``log I_i``; ``(K,3), (K,3,3) -> (K, n_terms)``."""
+    """Per-term log masses ``log I_i``; ``(K,3), (K,3,3) -> (K, n_terms)``.
+
+    No eigen-decomposition or inverse per term: with the invariants of ``Σ`` (``c1 = tr Σ``,
+    ``c2`` = sum of principal 2×2 minors, ``c3 = det Σ``) and ``a_k = μᵀ Σ^k μ``,
+    ``det(I + 2bΣ) = 1 + 2b c1 + 4b² c2 + 8b³ c3`` and, by Cayley–Hamilton for ``M = Σ + sI``
+    (``s = 1/(2b)``), ``μᵀ M⁻¹ μ = (a2' − tr(M) a1' + c2(M) a0) / det M`` with
+    ``a2' = a_2 + 2s a_1 + s² a_0`` and ``a1' = a_1 + s a_0``. All per-term work is scalar.
+    """
     a, b = active_coefficients() if coefficients is None else coefficients
-    a = np.asarray(a, dtype=float)
-    b = np.asarray(b, dtype=float)
-    mean_r = np.asarray(mean_r, dtype=float)
-    cov_rr = np.asarray(cov_rr, dtype=float)
-    lam, U = np.linalg.eigh(cov_rr)  # (K,3), (K,3,3)
-    lam = np.maximum(lam, 0.0)
-    nu2 = np.einsum("kji,kj->ki", U, mean_r) ** 2  # (K,3)
-    one_plus = 1.0 + 2.0 * b[None, :, None] * lam[:, None, :]  # (K,n,3)
-    return (
-        np.log(a)[None, :]
-        - 0.5 * np.sum(np.log(one_plus), axis=-1)
-        - np.sum(b[None, :, None] * nu2[:, None, :] / one_plus, axis=-1)
-    )
+    a = np.asarray(a, dtype=float)[None, :]
+    b = np.asarray(b, dtype=float)[None, :]
+    mu = np.asarray(mean_r, dtype=float)
+    S = np.asarray(cov_rr, dtype=float)
+    c1 = np.trace(S, axis1=1, axis2=2)
+    c2 = (
+        S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
+        + S[:, 0, 0] * S[:, 2, 2] - S[:, 0, 2] * S[:, 2, 0]
+        + S[:, 1, 1] * S[:, 2, 2] - S[:, 1, 2] * S[:, 2, 1]
+    )  # fmt: skip
+    c3 = np.sum(S[:, 0] * np.cross(S[:, 1], S[:, 2]), axis=-1)
+    Smu = np.einsum("kij,kj->ki", S, mu)
+    a0 = np.sum(mu * mu, axis=1)[:, None]
+    a1 = np.sum(mu * Smu, axis=1)[:, None]
+    a2 = np.sum(Smu * Smu, axis=1)[:, None]
+    c1, c2, c3 = c1[:, None], c2[:, None], c3[:, None]
+    s = 0.5 / b
+    det_m = c3 + s * (c2 + s * (c1 + s))
+    quad = (
+        (a2 + s * (2.0 * a1 + s * a0))
+        - (c1 + 3.0 * s) * (a1 + s * a0)
+        + (c2 + s * (2.0 * c1 + 3.0 * s)) * a0
+    ) / det_m
+    log_det = np.log1p(2.0 * b * (c1 + 2.0 * b * (c2 + 2.0 * b * c3)))
+    return np.log(a) - 0.5 * log_det - 0.5 * quad
 
 
 def log_normalizer(

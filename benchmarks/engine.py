@@ -1,0 +1,140 @@
+"""Engine benchmark: normalizer, fusion and composition against sampling baselines.
+
+Run: ``.venv/bin/python benchmarks/engine.py`` (one run, prints a table; figures go in README).
+
+(a) Z for 100k components: closed form vs Monte Carlo with 2000 samples per component (as the seed
+    paper did); errors against the quadrature reference on a subset.
+(b) Fusion of two 64-component mixtures (4096 pairs) vs importance-sampling fusion with 1e5
+    particles (sample one input, weight by the other).
+(c) Composition of two 64-component mixtures.
+Timings are medians of repeated runs in this process; ratios compare runs in the same process.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+
+import numpy as np
+
+import mpgpose as mp
+from mpgpose.geometry import canonical
+
+
+def median_time(fn, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def random_mixture(K: int, rng: np.random.Generator, rot_sd=0.1, trans_sd=0.01) -> mp.MPG:
+    tangent = canonical(rng.standard_normal((K, 4)))
+    mean = np.zeros((K, 6))
+    mean[:, 3:] = rng.normal(0, 0.05, (K, 3)) + [0, 0, 1.0]
+    A = rng.standard_normal((K, 6, 6)) * 0.3
+    scale = np.array([rot_sd] * 3 + [trans_sd] * 3)
+    cov = (A @ np.swapaxes(A, 1, 2) + np.eye(6)) * np.outer(scale, scale)
+    return mp.MPG.from_weights(tangent, mean, cov, rng.dirichlet(np.ones(K)))
+
+
+def bench_normalizer(rng):
+    K = 100_000
+    sig = rng.uniform(0.05, 1.0, K)
+    A = rng.standard_normal((K, 3, 3))
+    cov = (A @ np.swapaxes(A, 1, 2) / 3 + 0.1 * np.eye(3)) * (sig**2)[:, None, None]
+    mu = rng.standard_normal((K, 3)) * sig[:, None] * 0.5
+    t_closed = median_time(lambda: mp.normalizer(mu, cov), 3)
+    z = mp.normalizer(mu, cov)
+    n_mc = 2000
+    L = np.linalg.cholesky(cov)
+
+    def mc():
+        out = np.empty(K)
+        for s in range(0, K, 2000):  # chunks bound memory; each chunk fully vectorized
+            e = rng.standard_normal((min(2000, K - s), n_mc, 3))
+            x = mu[s : s + 2000, None, :] + np.einsum("kij,knj->kni", L[s : s + 2000], e)
+            out[s : s + 2000] = np.mean((1 + np.sum(x * x, axis=-1)) ** -2, axis=1)
+        return out
+
+    t0 = time.perf_counter()
+    z_mc = mc()
+    t_mc = time.perf_counter() - t0
+    idx = rng.choice(K, 300, replace=False)
+    ref = np.array([mp.normalizer_quadrature(mu[i], cov[i]) for i in idx])
+    err_closed = np.sqrt(np.mean((z[idx] / ref - 1) ** 2))
+    err_mc = np.sqrt(np.mean((z_mc[idx] / ref - 1) ** 2))
+    return {
+        "closed_s": t_closed,
+        "mc_s": t_mc,
+        "time_ratio": t_mc / t_closed,
+        "rms_rel_err_closed": err_closed,
+        "rms_rel_err_mc": err_mc,
+        "error_ratio": err_mc / max(err_closed, 1e-300),
+    }
+
+
+def bench_fusion(rng):
+    # Two independent looks at the same 64 hypotheses (e.g. a symmetric object's candidate
+    # poses): B's components are A's, perturbed by about one standard deviation. Of the 4096
+    # pairs, the 64 consistent ones carry the mass; the rest are gated after the first round.
+    # Components of about 6 degrees and 1 cm, like single-feature hypotheses.
+    A = random_mixture(64, rng, 0.05)
+    B = mp.MPG.from_weights(
+        canonical(A.tangent + rng.normal(0, 0.02, A.tangent.shape)),
+        A.mean + np.c_[rng.normal(0, 0.05, (64, 3)), rng.normal(0, 0.005, (64, 3))],
+        A.cov,
+        rng.dirichlet(np.ones(64)),
+    )
+    for m in (A, B):
+        m.log_z  # noqa: B018  (normalizers of the inputs are part of the inputs)
+    t_fuse = median_time(lambda: mp.fuse(A, B, reduce=False), 20)
+    t_fuse_reduce = median_time(lambda: mp.fuse(A, B), 10)
+
+    def importance():
+        q, t, _ = A.sample(100_000, rng)
+        w = B.log_pdf(q, t)
+        return np.exp(w - w.max())
+
+    t_is = median_time(importance, 2)
+    return {
+        "fuse_4096_pairs_ms": 1e3 * t_fuse,
+        "fuse_with_reduction_ms": 1e3 * t_fuse_reduce,
+        "importance_1e5_ms": 1e3 * t_is,
+        "speedup": t_is / t_fuse,
+    }
+
+
+def bench_composition(rng):
+    # T_cam_feat (64 hypotheses about 1 m away) ∘ T_feat_obj (64 candidates, 5 cm lever arms).
+    Y = random_mixture(64, rng, 0.02, 0.002)
+    Y = mp.MPG.from_weights(Y.tangent, np.c_[Y.mean[:, :3], rng.normal(0, 0.05, (64, 3))],
+                            Y.cov, Y.weights)  # fmt: skip
+    out = {}
+    for label, rot_sd in (("narrow_3deg", 0.025), ("wider_6deg", 0.05)):
+        X = random_mixture(64, rng, rot_sd)
+        for m in (X, Y):
+            m.log_z  # noqa: B018
+        t = median_time(lambda X=X: mp.compose(X, Y), 10)
+        out[f"compose_64x64_{label}_ms"] = 1e3 * t
+        out[f"components_out_{label}"] = len(mp.compose(X, Y))
+    return out
+
+
+def main() -> None:
+    rng = np.random.default_rng(2026)
+    print(f"# mpgpose engine benchmark — {platform.processor() or platform.machine()}, "
+          f"numpy {np.__version__}")  # fmt: skip
+    mp.normalizer(np.zeros((1, 3)), np.eye(3)[None])  # load coefficients before timing
+    res = {"normalizer": bench_normalizer(rng), "fusion": bench_fusion(rng),
+           "composition": bench_composition(rng)}  # fmt: skip
+    for group, vals in res.items():
+        print(f"\n[{group}]")
+        for k, v in vals.items():
+            print(f"  {k:28s} {v:.4g}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,69 @@
+"""Batched small dense linear algebra (n ≤ 6) vectorized over the batch axis.
+
+``numpy.linalg`` calls LAPACK once per matrix, which dominates the cost of thousands of 6×6
+problems; these routines loop over the (at most 6) matrix columns instead and operate on whole
+batches at once. Inputs are ``(P, n, n)`` symmetric positive-definite where stated.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def cholesky(A: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factors of SPD matrices ``(P,n,n)``; NaN rows where not positive definite."""
+    A = np.asarray(A, dtype=float)
+    n = A.shape[-1]
+    L = np.zeros_like(A)
+    for j in range(n):
+        s = A[:, j, j] - np.sum(L[:, j, :j] ** 2, axis=-1)
+        with np.errstate(invalid="ignore"):
+            d = np.sqrt(s)
+        L[:, j, j] = d
+        if j + 1 < n:
+            L[:, j + 1 :, j] = (
+                A[:, j + 1 :, j] - np.einsum("pik,pk->pi", L[:, j + 1 :, :j], L[:, j, :j])
+            ) / d[:, None]
+    return L
+
+
+def solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Solve ``L X = B`` for lower-triangular ``L (P,n,n)``, ``B (P,n)`` or ``(P,n,m)``."""
+    vec = B.ndim == 2
+    B = B[..., None] if vec else B
+    n = L.shape[-1]
+    X = np.empty(np.broadcast_shapes(B.shape, L.shape[:-1] + (B.shape[-1],)))
+    for i in range(n):
+        X[:, i] = (B[:, i] - np.einsum("pk,pkm->pm", L[:, i, :i], X[:, :i])) / L[:, i, i, None]
+    return X[..., 0] if vec else X
+
+
+def solve_upper_t(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Solve ``Lᵀ X = B`` for lower-triangular ``L``."""
+    vec = B.ndim == 2
+    B = B[..., None] if vec else B
+    n = L.shape[-1]
+    X = np.empty(np.broadcast_shapes(B.shape, L.shape[:-1] + (B.shape[-1],)))
+    for i in range(n - 1, -1, -1):
+        X[:, i] = (B[:, i] - np.einsum("pk,pkm->pm", L[:, i + 1 :, i], X[:, i + 1 :])) / L[
+            :, i, i, None
+        ]
+    return X[..., 0] if vec else X
+
+
+def cho_solve(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Solve ``A X = B`` given ``A = L Lᵀ``."""
+    return solve_upper_t(L, solve_lower(L, B))
+
+
+def inv3(M: np.ndarray) -> np.ndarray:
+    """Inverse of 3×3 matrices ``(P,3,3)`` by the adjugate (its rows are cross products)."""
+    a, b, c = M[:, 0], M[:, 1], M[:, 2]
+    bc, ca, ab = np.cross(b, c), np.cross(c, a), np.cross(a, b)
+    det = np.sum(a * bc, axis=-1)
+    return np.stack([bc, ca, ab], axis=-1) / det[:, None, None]
+
+
+def det3(M: np.ndarray) -> np.ndarray:
+    """Determinants of 3×3 matrices ``(P,3,3)``."""
+    return np.sum(M[:, 0] * np.cross(M[:, 1], M[:, 2]), axis=-1)
