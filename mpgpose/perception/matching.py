@@ -40,6 +40,7 @@ def ratio_match(
     *,
     train_positions: np.ndarray | None = None,
     same_point_radius: float = 0.003,
+    train_groups: np.ndarray | None = None,
     k: int = 8,
     chunk: int = 2048,
 ) -> Matches:
@@ -57,6 +58,9 @@ def ratio_match(
         Optional (T, 3) positions (object frame, metres) of the train descriptors; when given,
         ``d2`` is the distance to the nearest train descriptor farther than
         ``same_point_radius`` (metres) from the best one (among the ``k`` nearest).
+    train_groups
+        Optional (T,) symmetry-group labels: neighbours in the best one's group never count as
+        the second best (symmetric copies of one feature are one hypothesis set, not rivals).
     """
     Q, T = len(query_desc), len(train_desc)
     empty = Matches(np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0))
@@ -77,6 +81,9 @@ def ratio_match(
         else:
             P = np.asarray(train_positions, float)
             far = np.linalg.norm(P[nn] - P[best][:, None, :], axis=2) > same_point_radius
+            if train_groups is not None:
+                g = np.asarray(train_groups)
+                far &= g[nn] != g[best][:, None]
             far[:, 0] = False
             has = far.any(1)
             j = np.argmax(far, axis=1)

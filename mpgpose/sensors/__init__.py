@@ -1,0 +1,1 @@
+"""Sensor models: a measured feature -> a mixture over the object pose (numpy only)."""
