@@ -152,14 +152,16 @@ def measure_keypoints(frame: Frame, uv: np.ndarray, angle: np.ndarray, cfg: Esti
     """
     K = frame.K
     z_patch, _ = _patches(frame.depth, uv, cfg.depth_window_px)
+    sd_patch, _ = _patches(frame.depth_sd, uv, 0)
     with np.errstate(all="ignore"):
         z = np.nanmedian(z_patch, axis=1)
-        spread = np.nanmax(z_patch, axis=1) - np.nanmin(z_patch, axis=1)
-    valid_frac = np.mean(np.isfinite(z_patch), axis=1)
-    keep = np.isfinite(z) & (valid_frac >= 0.5) & (spread <= cfg.max_depth_spread_m)
-    uv, angle, z = uv[keep], angle[keep], z[keep]
-    sd_patch, _ = _patches(frame.depth_sd, uv, 0)
+        # robust spread (20-80 % range): a window across a depth edge is not one surface
+        spread = np.nanpercentile(z_patch, 80, axis=1) - np.nanpercentile(z_patch, 20, axis=1)
     sd_z = np.where(np.isfinite(sd_patch[:, 0]), sd_patch[:, 0], 0.002)
+    valid_frac = np.mean(np.isfinite(z_patch), axis=1)
+    max_spread = np.maximum(cfg.max_depth_spread_m, 4.0 * sd_z)
+    keep = np.isfinite(z) & (valid_frac >= 0.5) & (spread <= max_spread)
+    uv, angle, z, sd_z = uv[keep], angle[keep], z[keep], sd_z[keep]
     P = back_project(K, uv, z)
     ray = P / z[:, None]  # dP/dz
     # Σ_P: depth noise along dP/dz plus pixel noise across (dP/du = z K⁻¹ e_u).
@@ -173,7 +175,9 @@ def measure_keypoints(frame: Frame, uv: np.ndarray, angle: np.ndarray, cfg: Esti
     zn, pix = _patches(frame.depth, uv, cfg.normal_window_px)
     n_pts = zn.shape[1]
     pts = back_project(K, pix.reshape(-1, 2), zn.reshape(-1)).reshape(len(uv), n_pts, 3)
-    ok_pt = np.isfinite(pts).all(axis=2) & (np.abs(zn - z[:, None]) < 3 * cfg.max_depth_spread_m)
+    ok_pt = np.isfinite(pts).all(axis=2) & (
+        np.abs(zn - z[:, None]) < 3 * np.maximum(cfg.max_depth_spread_m, 4 * sd_z)[:, None]
+    )
     cnt = ok_pt.sum(axis=1)
     w = ok_pt[:, :, None].astype(float)
     pts0 = np.where(ok_pt[:, :, None], pts, 0.0)
