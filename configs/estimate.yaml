@@ -1,0 +1,41 @@
+# mpgpose estimate — default settings (every value here equals the code default; a test checks).
+# Pass your own copy with `mpgpose estimate ... --config FILE`. Lengths in metres, angles in degrees.
+
+# ---------------------------------------------------------------- frame loading (RGB-D depth)
+depth_noise:
+  sigma0_m: 0.0005          # depth standard deviation at zero range
+  k_per_m: 0.0015           # plus k z^2 (range-dependent part); sigma_z = sigma0 + k z^2
+rectify_alpha: 0.0          # raw stereo pairs: free scaling of the rectification (0 = valid pixels only)
+min_detection_score: 0.0    # --detections: ignore detections scoring below this
+# (stereo matcher settings: configs/stereo.yaml; add a `stereo:` mapping here to override them)
+
+# ---------------------------------------------------------------- SIFT and matching
+sift_contrast_threshold: 0.04   # OpenCV SIFT contrast threshold
+match_ratio: 0.7                # Lowe ratio (RootSIFT); symmetric copies are not rivals
+
+# ---------------------------------------------------------------- keypoint sensor model
+depth_window_px: 2          # depth at a keypoint: median of a (2r+1)^2 window
+max_depth_spread_m: 0.01    # drop keypoints whose window spans a depth edge (20-80 % range;
+                            # at least 4 sigma_z is always allowed)
+pixel_sd_px: 0.5            # keypoint localization noise, lateral part of the 3-D point covariance
+angle_sd_deg: 12.0          # rotation about the normal: sd of the keypoint orientation
+normal_window_px: 6         # plane fit for the surface normal: (2r+1)^2 depth window
+normal_sd_min_deg: 4.0      # floor of the normal tilt sd
+normal_max_tilt_deg: 80.0   # fitted normals tilted more than this from the view ray are not trusted
+cone_prior_deg: 20.0        # no usable plane fit: normal faces the camera, tilt sd = this (seed's cone)
+p_wrong: 0.25               # weight of each feature's uniform component (chance the match is wrong)
+split_tolerance: 1.0e+9     # composition with the taught transform: no splitting. Linearizing at
+                            # the feature's own mean is exact there, the posterior concentrates
+                            # near it, and splitting multiplies components without a gain here.
+box_min: [-1.5, -1.5, 0.1]  # translation box of the uniform components (camera frame)
+box_max: [1.5, 1.5, 3.0]
+
+# ---------------------------------------------------------------- forward reasoning
+max_features: 60            # fuse at most this many matches (most distinctive = lowest ratio first)
+min_features: 8             # never stop before this many
+stop_mode_weight: 0.9       # stop when the dominant component holds this much weight ...
+stop_rot_sd_deg: 0.5        # ... its rotation sd (from Sigma_rr) is below this ...
+stop_trans_sd_m: 0.001      # ... and its largest translation sd is below this
+prune_mass: 0.001           # reduction after each step: weight moved to the uniform by pruning
+merge_distance: 0.5         # merge components closer than this (Mahalanobis)
+max_components: 32          # cap after each step

@@ -1,0 +1,32 @@
+"""configs/estimate.yaml documents the code defaults; unknown keys are named errors."""
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from mpgpose.errors import InputError
+from mpgpose.pipeline.estimator import EstimateConfig
+from mpgpose.pipeline.frames import FrameConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_yaml_equals_code_defaults():
+    data = yaml.safe_load((ROOT / "configs" / "estimate.yaml").read_text())
+    est = EstimateConfig().to_dict()
+    for key, val in data.items():
+        if key in FrameConfig.KEYS:
+            continue
+        assert key in est, key
+        assert est[key] == val, key
+    assert set(est) <= set(data)  # every estimator setting is documented
+    assert data["depth_noise"] == {"sigma0_m": 0.0005, "k_per_m": 0.0015}
+    assert EstimateConfig.from_yaml(ROOT / "configs" / "estimate.yaml") == EstimateConfig()
+
+
+def test_unknown_key_is_named(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("match_ratioo: 0.8\n")
+    with pytest.raises(InputError, match="match_ratioo"):
+        EstimateConfig.from_yaml(p)
