@@ -194,6 +194,17 @@ def compose_each(
     return out, parent
 
 
+def _operand(m, exact):
+    """``(mixture or None, tangent, mean, cov, log_weight, uniform_log_weight)`` of an argument.
+
+    An exactly known pose becomes one component with zero covariance and no uniform part.
+    """
+    if exact is None:
+        return m, m.tangent, m.mean, m.cov, m.log_weight, m.uniform_log_weight
+    mean = np.r_[np.zeros(3), exact[1]][None]
+    return None, exact[0][None], mean, np.zeros((1, 6, 6)), np.zeros(1), -np.inf
+
+
 def compose(x, y, *, split_tolerance: float = DEFAULT_SPLIT_TOLERANCE, reduce=False) -> MPG:
     """Distribution of ``T_X ∘ T_Y`` (``(q1 q2, R(q1) t2 + t1)``) for independent X and Y.
 
@@ -217,24 +228,8 @@ def compose(x, y, *, split_tolerance: float = DEFAULT_SPLIT_TOLERANCE, reduce=Fa
     ex, ey = _as_exact_pose(x), _as_exact_pose(y)
     if ex is not None and ey is not None:
         raise ValidationError("at least one argument of compose must be a mixture")
-    if ex is not None:
-        X = None
-        tX_, mX, SX, lwX = ex[0][None], np.r_[np.zeros(3), ex[1]][None], np.zeros((1, 6, 6)), [0.0]
-        lwX = np.asarray(lwX)
-        luX = -np.inf
-    else:
-        X = x
-        tX_, mX, SX = x.tangent, x.mean, x.cov
-        lwX, luX = x.log_weight, x.uniform_log_weight
-    if ey is not None:
-        Y = None
-        tY_, mY, SY, lwY = ey[0][None], np.r_[np.zeros(3), ey[1]][None], np.zeros((1, 6, 6)), [0.0]
-        lwY = np.asarray(lwY)
-        luY = -np.inf
-    else:
-        Y = y
-        tY_, mY, SY = y.tangent, y.mean, y.cov
-        lwY, luY = y.log_weight, y.uniform_log_weight
+    X, tX_, mX, SX, lwX, luX = _operand(x, ex)
+    Y, tY_, mY, SY, lwY, luY = _operand(y, ey)
     # Split wide X components against the largest lever arm (and its spread) they will swing.
     if X is not None and len(tX_) and len(tY_):
         jmax = np.argmax(np.linalg.norm(mY[:, 3:], axis=1))
