@@ -17,7 +17,7 @@ match_ratio: 0.7                # Lowe ratio (RootSIFT); symmetric copies are no
 depth_window_px: 2          # depth at a keypoint: median of a (2r+1)^2 window
 max_depth_spread_m: 0.01    # drop keypoints whose window spans a depth edge (20-80 % range;
                             # at least 4 sigma_z is always allowed)
-pixel_sd_px: 0.5            # keypoint localization noise, lateral part of the 3-D point covariance
+pixel_sd_px: 1.0            # keypoint localization sd (px): lateral part of the 3-D point covariance
 angle_sd_deg: 12.0          # rotation about the normal: sd of the keypoint orientation
 normal_window_px: 6         # plane fit for the surface normal: (2r+1)^2 depth window
 normal_sd_min_deg: 4.0      # floor of the normal tilt sd

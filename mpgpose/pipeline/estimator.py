@@ -49,7 +49,7 @@ class EstimateConfig:
     # keypoint sensor model
     depth_window_px: int = 2
     max_depth_spread_m: float = 0.01
-    pixel_sd_px: float = 0.5
+    pixel_sd_px: float = 1.0
     angle_sd_deg: float = 12.0
     normal_window_px: int = 6
     normal_sd_min_deg: float = 4.0
