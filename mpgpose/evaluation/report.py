@@ -538,8 +538,8 @@ def summarize(rows: list[dict], method: str) -> dict:
 
     Errors (means, medians) are over estimated instances; recalls are over all GT instances
     (missing = wrong). Times are per frame: the sum of the method's per-object times of a
-    frame (mpgpose: ``features_s`` is taken once per frame as the maximum over its objects, as
-    feature extraction is shared, ``reasoning_s`` summed).
+    frame (mpgpose: ``features_s`` and ``reasoning_s`` summed over its objects; the estimator
+    charges the frame's shared SIFT detection to the first object only).
     """
     n = len(rows)
     est = [r for r in rows if r["estimated"]]
@@ -580,7 +580,7 @@ def summarize(rows: list[dict], method: str) -> dict:
     for r in rows:
         frames.setdefault((r["scene_id"], r["im_id"]), []).append(r)
     if method == "mpgpose":
-        f_s = [_stat([r["features_s"] for r in fr], np.max) for fr in frames.values()]
+        f_s = [_stat([r["features_s"] for r in fr], np.sum) for fr in frames.values()]
         r_s = [_stat([r["reasoning_s"] for r in fr], np.sum) for fr in frames.values()]
         img = [_stat([r["time_s"] for r in fr], np.max) for fr in frames.values()]
         s["features_s_per_frame"] = _stat(f_s, np.mean)

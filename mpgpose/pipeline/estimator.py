@@ -18,6 +18,7 @@ For each object of a frame:
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
@@ -116,16 +117,17 @@ class _KeypointCache:
 _CACHE: dict = {}
 
 
-def _keypoints(frame: Frame, cfg: EstimateConfig) -> _KeypointCache:
+def _keypoints(frame: Frame, cfg: EstimateConfig) -> tuple[_KeypointCache, bool]:
+    """SIFT of the frame, detected once per frame; ``True`` when detected by this call."""
     key = (frame.scene_id, frame.im_id, id(frame.rgb))
     if _CACHE.get("kp") is not None and _CACHE["kp"].frame_key == key:
-        return _CACHE["kp"]
+        return _CACHE["kp"], False
     t0 = time.perf_counter()
     kp, desc = detect_sift(frame.rgb, contrast_threshold=cfg.sift_contrast_threshold)
     c = _KeypointCache(key, kp.xy, np.deg2rad(kp.angle_deg), kp.size, desc,
                        time.perf_counter() - t0)  # fmt: skip
     _CACHE["kp"] = c
-    return c
+    return c, True
 
 
 def back_project(K: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -153,7 +155,8 @@ def measure_keypoints(frame: Frame, uv: np.ndarray, angle: np.ndarray, cfg: Esti
     K = frame.K
     z_patch, _ = _patches(frame.depth, uv, cfg.depth_window_px)
     sd_patch, _ = _patches(frame.depth_sd, uv, 0)
-    with np.errstate(all="ignore"):
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows: no depth there
         z = np.nanmedian(z_patch, axis=1)
         # robust spread (20-80 % range): a window across a depth edge is not one surface
         spread = np.nanpercentile(z_patch, 80, axis=1) - np.nanpercentile(z_patch, 20, axis=1)
@@ -264,7 +267,7 @@ def forward_reasoning(features: list[MPG], cfg: EstimateConfig, labels=None) -> 
 def estimate_object(frame: Frame, model, cfg: EstimateConfig) -> ObjectEstimate:
     """The posterior of one object in one frame (see the module docstring)."""
     t0 = time.perf_counter()
-    kps = _keypoints(frame, cfg)
+    kps, fresh = _keypoints(frame, cfg)
     sel = np.arange(len(kps.xy))
     region = frame.regions.get(model.obj_id)
     if region is not None and len(sel):
@@ -315,7 +318,8 @@ def estimate_object(frame: Frame, model, cfg: EstimateConfig) -> ObjectEstimate:
             matches = {"uv": meas["uv"], "p_obj": feats.positions[taught], "p_cam": meas["P"],
                        "kind": np.zeros(n, int), "K": frame.K}  # fmt: skip
     t1 = time.perf_counter()
-    features_s = kps.seconds + (t1 - t0)
+    # the frame's SIFT time is charged to the first object only (it is shared)
+    features_s = (kps.seconds if fresh else 0.0) + (t1 - t0)
     if mixtures:
         post, trace = forward_reasoning(mixtures, cfg, labels)
     else:

@@ -1,0 +1,64 @@
+"""Pipeline benchmark on a generated set of frames (not committed): accuracy, calibration, time.
+
+Run: ``.venv/bin/python benchmarks/pipeline.py [--frames 100] [--work out/bench_pipeline]``
+
+1. ``mpgpose synth`` renders N RGB-D frames of the salt box (0.4-1.2 m, clutter, occluders;
+   ``configs/synth_samples.yaml``, seed 101);
+2. ``mpgpose estimate`` on them; 3. ``mpgpose evaluate`` (with the PnP and Kabsch+ICP baselines on
+   the same matches). Prints the summary: median errors, MSSD recall, coverage of the 50/90/95 %
+   highest-density regions, and time per frame split into feature extraction and reasoning, with
+   the ratio to the PnP baseline measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cli(*args) -> None:
+    subprocess.run([sys.executable, "-m", "mpgpose.cli.main", *map(str, args)], cwd=ROOT,
+                   check=True)  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--work", type=Path, default=ROOT / "out" / "bench_pipeline")
+    ap.add_argument("--seed", type=int, default=101)
+    args = ap.parse_args()
+    scene, out = args.work / "scene", args.work / "est"
+    if not (scene / "scene_gt.json").exists():
+        t0 = time.perf_counter()
+        cli("synth", scene, "--config", ROOT / "configs/synth_samples.yaml", "--obj-id", 1,
+            "--frames", args.frames, "--seed", args.seed, "--no-progress")  # fmt: skip
+        print(f"synth: {time.perf_counter() - t0:.1f} s for {args.frames} frames")
+    cli("estimate", scene, "--model", ROOT / "models/taught/obj_000001", "--out", out,
+        "--no-progress")  # fmt: skip
+    cli("evaluate", out, "--dataset", scene, "--models", ROOT / "models", "--seed", 0, "-q")
+    summary = json.loads((out / "evaluation.json").read_text())["summary"]
+    keys = ["n_gt", "rot_err_deg_median", "trans_err_mm_median", "recall_mssd_0.1d",
+            "coverage_50", "coverage_90", "coverage_95", "time_s_per_frame",
+            "features_s_per_frame", "reasoning_s_per_frame"]  # fmt: skip
+    print("\n# pipeline benchmark:", args.frames, "frames")
+    for method, vals in summary.items():
+        print(f"[{method}]")
+        for k in keys:
+            if k in vals and vals[k] is not None:
+                print(f"  {k:24s} {vals[k]:.4g}")
+    mp_, pnp = summary["mpgpose"], summary.get("pnp", {})
+    if pnp.get("time_s_per_frame"):
+        print(f"  reasoning share of mpgpose frame time: "
+              f"{mp_['reasoning_s_per_frame'] / mp_['time_s_per_frame']:.2f}")  # fmt: skip
+        print(f"  mpgpose / PnP time per frame: "
+              f"{mp_['time_s_per_frame'] / pnp['time_s_per_frame']:.1f}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
