@@ -24,6 +24,10 @@ normal_sd_min_deg: 4.0      # floor of the normal tilt sd
 normal_max_tilt_deg: 80.0   # fitted normals tilted more than this from the view ray are not trusted
 cone_prior_deg: 20.0        # no usable plane fit: normal faces the camera, tilt sd = this (seed's cone)
 p_wrong: 0.25               # weight of each feature's uniform component (chance the match is wrong)
+covariance_inflation: 1.0   # multiply every feature's covariance by this (tempering for errors that
+                            # features share). On 100 generated frames: 1 -> coverage90 0.58,
+                            # 2 -> 0.67, 3 -> 0.64 (benchmarks/pipeline.py); the misses are mostly
+                            # frames with a confidently wrong mode, which inflation does not cure.
 split_tolerance: 1.0e+9     # composition with the taught transform: no splitting. Linearizing at
                             # the feature's own mean is exact there, the posterior concentrates
                             # near it, and splitting multiplies components without a gain here.

@@ -57,6 +57,7 @@ class EstimateConfig:
     normal_max_tilt_deg: float = 80.0
     cone_prior_deg: float = 20.0
     p_wrong: float = 0.25
+    covariance_inflation: float = 1.0
     split_tolerance: float = 1e9  # no splitting: see configs/estimate.yaml
     box_min: list = field(default_factory=lambda: [-1.5, -1.5, 0.1])
     box_max: list = field(default_factory=lambda: [1.5, 1.5, 3.0])
@@ -308,9 +309,18 @@ def estimate_object(frame: Frame, model, cfg: EstimateConfig) -> ObjectEstimate:
                 hyp_t.append(members)
             hyp_f, hyp_t = np.concatenate(hyp_f), np.concatenate(hyp_t)
             n = len(order)
+            # Features share error sources (depth bias, texture aliasing); treating them as
+            # independent makes the fused posterior too sharp. Inflating each feature's
+            # covariance by κ (tempering its likelihood by 1/κ) accounts for that.
+            infl = cfg.covariance_inflation
+
+            def widen(sd):  # angle sd whose Gibbs variance is κ times larger
+                return 2.0 * np.arctan(np.sqrt(infl) * np.tan(0.5 * sd))
+
             mixtures = object_pose_mixtures(
-                meas["P"], meas["cov_P"], meas["normal"], meas["normal_sd"], meas["dir"],
-                np.full(n, np.deg2rad(cfg.angle_sd_deg)), hyp_f, feats.positions[hyp_t],
+                meas["P"], infl * meas["cov_P"], meas["normal"], widen(meas["normal_sd"]),
+                meas["dir"], np.full(n, widen(np.deg2rad(cfg.angle_sd_deg))),
+                hyp_f, feats.positions[hyp_t],
                 feats.normals[hyp_t], feats.ref_dirs[hyp_t], np.full(n, cfg.p_wrong), box,
                 cfg.split_tolerance,
             )  # fmt: skip
