@@ -13,7 +13,6 @@ from .chart import (
     gibbs_compose_jacobians,
     gibbs_rotate,
     gibbs_to_matrix,
-    rotated_vector_jacobian,
     to_chart,
 )
 from .dualquat import dq_from_qt, dq_mul, dq_to_qt
@@ -55,7 +54,6 @@ __all__ = [
     "quat_from_axis_angle",
     "quat_to_matrix",
     "rotate",
-    "rotated_vector_jacobian",
     "skew",
     "to_chart",
 ]

@@ -81,23 +81,3 @@ def gibbs_rotate(x: np.ndarray, v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=float)
     xv = np.cross(x, v)
     return v + 2.0 * (xv + np.cross(x, xv)) / (1.0 + np.sum(x * x, axis=-1, keepdims=True))
-
-
-def rotated_vector_jacobian(x: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Jacobian ``∂(R(x) v)/∂x`` for Gibbs vectors ``x (..., 3)`` and vectors ``v (..., 3)``.
-
-    From ``R(x) v = v + 2 (x×v + x×(x×v)) / (1+|x|²)``; equals ``−2 [v]×`` at ``x = 0``.
-    """
-    x = np.asarray(x, dtype=float)
-    v = np.asarray(v, dtype=float)
-    x, v = np.broadcast_arrays(x, v)
-    n = 1.0 + np.sum(x * x, axis=-1)[..., None, None]
-    xv = np.sum(x * v, axis=-1)[..., None, None]
-    w = np.cross(x, v) + np.cross(x, np.cross(x, v))
-    dw = (
-        -skew(v)
-        + xv * np.eye(3)
-        + x[..., :, None] * v[..., None, :]
-        - 2.0 * v[..., :, None] * x[..., None, :]
-    )
-    return 2.0 * dw / n - 4.0 * w[..., :, None] * x[..., None, :] / n**2

@@ -246,18 +246,6 @@ class MPG:
             self._cache["chol"] = np.linalg.cholesky(self.cov)
         return self._cache["chol"]
 
-    def components(self) -> list[MPG]:
-        """Each component as its own single-component mixture (for inspection, not hot paths)."""
-        return [
-            MPG(
-                self.tangent[k : k + 1],
-                self.mean[k : k + 1],
-                self.cov[k : k + 1],
-                np.zeros(1),
-            )
-            for k in range(len(self))
-        ]
-
     # ------------------------------------------------------------------ density
     def component_log_pdf(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
         """``log pg_k(q_n, t_n)`` for every query and component: ``(n,4),(n,3) -> (n,K)``."""
