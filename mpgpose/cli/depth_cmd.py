@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import json
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +35,8 @@ def load_stereo_camera(path: Path) -> dict:
     (``K1``, ``K2`` 9 numbers, optional ``D1``, ``D2``, ``R`` 9 numbers, ``T`` 3 numbers mm with
     ``p_right = R p_left + T``); a BOP ``scene_camera.json`` with one entry is accepted too.
     """
-    from ..perception.stereo import StereoCalibration
+    from ..io.camera_file import read_camera_mapping
+    from ..pipeline.frames import raw_calibration
 
     if not path.is_file():
         raise InputError("camera file not found", file=str(path))
@@ -45,36 +45,9 @@ def load_stereo_camera(path: Path) -> dict:
 
         c = read_middlebury_calib(path)
         return {"K": c.K0, "baseline": c.baseline, "doffs": c.doffs}
-    text = path.read_text(encoding="utf-8", errors="replace")
-    try:
-        if path.suffix.lower() in (".yaml", ".yml"):
-            import yaml
-
-            data = yaml.safe_load(text)
-        else:
-            data = json.loads(text)
-    except Exception as exc:  # json.JSONDecodeError, yaml.YAMLError
-        raise InputError(f"cannot parse: {exc}".splitlines()[0], file=str(path)) from exc
-    if not isinstance(data, dict):
-        raise InputError("expected a mapping at top level", file=str(path))
-    prefix = ""
-    if "cam_K" not in data and "K1" not in data and len(data) == 1:
-        (k, v), = data.items()  # fmt: skip
-        if isinstance(v, dict):
-            data, prefix = v, f"{k}."
+    data, prefix = read_camera_mapping(path)
     if "K1" in data:
-        for key in ("K2", "R", "T"):
-            if key not in data:
-                raise InputError(f"missing {key}", file=str(path), field=prefix + key)
-        calib = StereoCalibration(
-            K1=_nums(data["K1"], 9, path, prefix + "K1").reshape(3, 3),
-            D1=_nums(data.get("D1", []), 0, path, prefix + "D1"),
-            K2=_nums(data["K2"], 9, path, prefix + "K2").reshape(3, 3),
-            D2=_nums(data.get("D2", []), 0, path, prefix + "D2"),
-            R=_nums(data["R"], 9, path, prefix + "R").reshape(3, 3),
-            T=_nums(data["T"], 3, path, prefix + "T") / MM,
-        )
-        return {"calib": calib}
+        return {"calib": raw_calibration(data, prefix, str(path))}
     if "cam_K" not in data:
         raise InputError("missing cam_K (rectified) or K1/K2/R/T (raw calibration)",
                          file=str(path), field=prefix + "cam_K")  # fmt: skip

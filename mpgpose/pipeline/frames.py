@@ -28,7 +28,6 @@ ids of its detections, else every loaded model; intersected with the loaded mode
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,6 +35,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.bop import CameraInfo, image_path, read_depth, read_scene_camera
+from ..io.camera_file import read_camera_mapping
 from ..perception.stereo import StereoCalibration, StereoConfig
 from .regions import Detection, regions_from_detections, regions_from_gt_info
 from .types import Frame
@@ -256,25 +256,7 @@ def read_camera_file(path: str | Path) -> tuple[CameraInfo, StereoCalibration | 
     ``scene_camera.json`` holding one entry is accepted too.
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError("camera file not found", file=str(path))
-    text = path.read_text(encoding="utf-8", errors="replace")
-    try:
-        if path.suffix.lower() in (".yaml", ".yml"):
-            import yaml
-
-            data = yaml.safe_load(text)
-        else:
-            data = json.loads(text)
-    except Exception as exc:  # json.JSONDecodeError, yaml.YAMLError
-        raise InputError(f"cannot parse: {exc}".splitlines()[0], file=str(path)) from None
-    if not isinstance(data, dict):
-        raise InputError("expected a mapping at top level", file=str(path))
-    prefix = ""
-    if "cam_K" not in data and "K1" not in data and len(data) == 1:
-        ((k, v),) = data.items()
-        if isinstance(v, dict):
-            data, prefix = v, f"{k}."
+    data, prefix = read_camera_mapping(path)
     calib = raw_calibration(data, prefix, str(path))
     if "cam_K" not in data:
         if calib is None:
