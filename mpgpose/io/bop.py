@@ -28,6 +28,7 @@ import numpy as np
 
 from ..errors import InputError
 from .atomic import write_text_atomic
+from .jsonfile import read_json
 
 MM = 1000.0
 
@@ -62,13 +63,7 @@ def dumps_bop(d: dict) -> str:
 
 
 def _load_json(path: Path) -> dict:
-    if not path.is_file():
-        raise InputError("file not found", file=str(path))
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"invalid JSON: {exc}", file=str(path)) from exc
+    data = read_json(path)
     if not isinstance(data, dict):
         raise InputError("expected a JSON object at top level", file=str(path))
     return data

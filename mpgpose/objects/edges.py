@@ -28,6 +28,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.atomic import write_text_atomic
+from ..io.jsonfile import read_json
 from .mesh import TexturedMesh
 
 FORMAT = "mpgpose.edges/1"
@@ -238,12 +239,9 @@ def save_edges(path: str | Path, edges: EdgeFeatures) -> None:
 def load_edges(path: str | Path) -> EdgeFeatures:
     """Load and validate ``edges.json``; raise InputError naming the bad field."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError("edge file not found (run `mpgpose teach`)", file=str(path))
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"invalid JSON: {exc}", file=str(path)) from exc
+    doc = read_json(path, missing="edge file not found (run `mpgpose teach`)")
+    if not isinstance(doc, dict):
+        raise InputError("expected a JSON object at top level", file=str(path))
     if doc.get("format") != FORMAT:
         raise InputError(f"expected format {FORMAT!r}", file=str(path), field="format")
     names = [c["name"] for c in doc.get("length_classes", [])]

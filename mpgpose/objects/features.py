@@ -33,6 +33,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.atomic import write_bytes_atomic, write_text_atomic
+from ..io.jsonfile import read_json
 
 FORMAT = "mpgpose.features/1"
 COLUMNS = ["id", "x", "y", "z", "nx", "ny", "nz", "rx", "ry", "rz", "scale", "view_cone_deg",
@@ -170,12 +171,7 @@ def load_features(folder: str | Path) -> TaughtFeatures:
     if folder.name == "features.json":
         folder = folder.parent
     hp = folder / "features.json"
-    if not hp.is_file():
-        raise InputError("no taught features here (run `mpgpose teach` first)", file=str(hp))
-    try:
-        header = json.loads(hp.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"invalid JSON: {exc}", file=str(hp)) from exc
+    header = read_json(hp, missing="no taught features here (run `mpgpose teach` first)")
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         got = header.get("format") if isinstance(header, dict) else None
         raise InputError(f"expected format {FORMAT!r}, got {got!r}", file=str(hp), field="format")

@@ -17,13 +17,13 @@ the box is used. Several detections of one object in one image are united.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..io.jsonfile import read_json
 
 
 @dataclass(frozen=True)
@@ -59,12 +59,7 @@ def read_detections(path: str | Path) -> list[Detection]:
         as ``[i].key``).
     """
     path = Path(path)
-    if not path.is_file():
-        raise InputError("detections file not found", file=str(path))
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise InputError(f"invalid JSON: {exc.msg} at line {exc.lineno}", file=str(path)) from None
+    data = read_json(path, missing="detections file not found")
     if not isinstance(data, list):
         raise InputError("expected a JSON list of detections", file=str(path))
     out = []
