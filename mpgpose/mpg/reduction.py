@@ -3,9 +3,9 @@
 1. **Prune**: drop the lightest components while their total weight stays within
    ``prune_mass``, and move that weight onto the uniform component (the seed's explicit
    treatment of approximation loss: the mass is not silently renormalized away).
-2. **Merge**: components whose tangent points lie within ``merge_angle`` and whose Gaussians are
-   within ``merge_distance`` (symmetric Mahalanobis distance of the means, each in the heavier
-   component's chart) are merged by moment matching in the heaviest member's chart.
+2. **Merge**: each component joins the heaviest component whose tangent point lies within
+   ``merge_angle`` and whose mean is within ``merge_distance`` (Mahalanobis distance with the
+   summed covariances, in that component's chart); groups are merged by moment matching.
 3. **Cap**: keep at most ``max_components``: the heaviest stay as seeds and every other
    component is merged into its nearest seed by moment matching.
 
@@ -16,7 +16,6 @@ conserved exactly (up to float rounding): pruned weight lands on the uniform com
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import logsumexp
 
 from ..errors import ValidationError
 from ..geometry import quat_distance, to_chart
@@ -34,77 +33,67 @@ def _default_box(m: MPG) -> Box:
     return Box(lo, hi)
 
 
-def _merge_groups(m: MPG, merge_angle: float, merge_distance: float) -> np.ndarray:
-    """Greedy clustering: label ``(K,)``; each group's seed is its heaviest member."""
+def _merge_labels(m: MPG, merge_angle: float, merge_distance: float) -> np.ndarray:
+    """Group label ``(K,)``: each component joins the heaviest component close to it.
+
+    Close: tangent points within ``merge_angle`` and means within ``merge_distance``
+    (Mahalanobis with the summed covariances, in the other component's chart). Every component
+    is close to itself, so every label is defined; all pair distances are vectorized.
+    """
     K = len(m)
-    order = np.argsort(-m.log_weight)
-    label = np.full(K, -1)
     ang = quat_distance(m.tangent[:, None, :], m.tangent[None, :, :])  # (K,K)
-    near = ang < merge_angle
-    # Mahalanobis distance of mean j from seed i measured in seed i's chart, for near pairs only.
-    ii, jj = np.nonzero(near)
+    ii, jj = np.nonzero(ang < merge_angle)
     d2 = np.full((K, K), np.inf)
-    if ii.size:
-        x = to_chart(m.tangent[ii], m.tangent[jj])  # tangent of j in chart of i (means centred)
-        yj = np.concatenate([x + m.mean[jj, :3], m.mean[jj, 3:]], axis=1)
-        r = yj - m.mean[ii]
-        S = m.cov[ii] + m.cov[jj]
-        d2[ii, jj] = np.einsum("pi,pi->p", r, np.linalg.solve(S, r[..., None])[..., 0])
-    close = d2 < merge_distance**2
-    for i in order:  # loop over groups, not over pairs: all pair distances are vectorized above
-        if label[i] >= 0:
-            continue
-        members = np.nonzero(close[i] & (label < 0))[0]
-        label[members] = i
-        label[i] = i
-    return label
+    x = to_chart(m.tangent[ii], m.tangent[jj])  # tangent of j in chart of i (means centred)
+    r = np.concatenate([x + m.mean[jj, :3], m.mean[jj, 3:]], axis=1) - m.mean[ii]
+    S = m.cov[ii] + m.cov[jj]
+    d2[ii, jj] = np.einsum("pi,pi->p", r, np.linalg.solve(S, r[..., None])[..., 0])
+    score = np.where(d2 < merge_distance**2, m.log_weight[:, None], -np.inf)  # row i, column j
+    return np.argmax(score, axis=0)
 
 
-def _cap_by_merging(m: MPG, cap: int) -> tuple[MPG, int]:
-    """Merge all but the ``cap`` heaviest components into their nearest heavy one (vectorized)."""
+def _merge_by_label(m: MPG, label: np.ndarray) -> MPG:
+    """Moment-match the components sharing a label, in the chart of the label's component.
+
+    ``label[k]`` is the index of the component whose tangent point hosts ``k``'s group. Weights
+    add; means and covariances are matched with the members' means expressed in that chart.
+    The result is re-centred. Vectorized over components (``np.add.at`` per group).
+    """
+    seeds, group = np.unique(label, return_inverse=True)
+    G = len(seeds)
+    x = to_chart(m.tangent[label], m.tangent)
+    y = np.concatenate([x + m.mean[:, :3], m.mean[:, 3:]], axis=1)
+    lmax = float(m.log_weight.max())
+    w = np.exp(m.log_weight - lmax)  # scaled: tiny weights must not underflow to 0/0
+    W = np.bincount(group, weights=w, minlength=G)
+    mu = np.zeros((G, 6))
+    np.add.at(mu, group, w[:, None] * y)
+    mu /= W[:, None]
+    dev = y - mu[group]
+    cov = np.zeros((G, 6, 6))
+    np.add.at(cov, group, w[:, None, None] * (m.cov + dev[:, :, None] * dev[:, None, :]))
+    cov /= W[:, None, None]
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
+    t2, m2, c2 = recenter_arrays(m.tangent[seeds], mu, cov)
+    return MPG(t2, m2, c2, np.log(W) + lmax, m.uniform_log_weight, m.box, {})
+
+
+def _cap_labels(m: MPG, cap: int) -> np.ndarray:
+    """Labels keeping the ``cap`` heaviest components; every other joins its nearest one."""
     order = np.argsort(-m.log_weight)
     seeds, rest = order[:cap], order[cap:]
-    # Offsets of every component's mean from every seed, in the seed's chart: (R, S, 6).
-    x = to_chart(m.tangent[seeds][None, :, :], m.tangent[rest][:, None, :])
+    x = to_chart(m.tangent[seeds][None, :, :], m.tangent[rest][:, None, :])  # (R,S,3)
     y = np.concatenate(
         [x + m.mean[rest][:, None, :3], np.broadcast_to(m.mean[rest][:, None, 3:], x.shape)],
         axis=-1,
     )
     r = y - m.mean[seeds][None]
-    prec = np.linalg.inv(m.cov[seeds])
-    d2 = np.einsum("rsi,sij,rsj->rs", r, prec, r)
+    d2 = np.einsum("rsi,sij,rsj->rs", r, np.linalg.inv(m.cov[seeds]), r)
     d2[~np.isfinite(d2)] = np.inf
-    nearest = np.argmin(d2, axis=1)  # index into seeds
     label = np.empty(len(m), dtype=int)
-    label[seeds] = np.arange(cap)
-    label[rest] = nearest
-    # Moment matching per group in the seed's chart, with np.add.at over members.
-    w_all = np.exp(m.log_weight)
-    W = np.bincount(label, weights=w_all, minlength=cap)
-    y_all = np.empty((len(m), 6))
-    y_all[seeds] = m.mean[seeds]
-    y_all[rest] = y[np.arange(len(rest)), nearest]
-    mu = np.zeros((cap, 6))
-    np.add.at(mu, label, w_all[:, None] * y_all)
-    mu /= W[:, None]
-    dev = y_all - mu[label]
-    cov = np.zeros((cap, 6, 6))
-    np.add.at(cov, label, w_all[:, None, None] * (m.cov + dev[:, :, None] * dev[:, None, :]))
-    cov /= W[:, None, None]
-    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
-    t2, m2, c2 = recenter_arrays(m.tangent[seeds], mu, cov)
-    return MPG(t2, m2, c2, np.log(W), m.uniform_log_weight, m.box, {}), len(rest)
-
-
-def moment_match(m: MPG, members: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Moment-matched ``(mean (6,), cov (6,6))`` of ``members`` in the chart of ``seed``."""
-    w = np.exp(m.log_weight[members] - logsumexp(m.log_weight[members]))
-    x = to_chart(m.tangent[seed][None], m.tangent[members])
-    y = np.concatenate([x + m.mean[members, :3], m.mean[members, 3:]], axis=1)
-    mu = w @ y
-    r = y - mu
-    cov = np.einsum("k,kij->ij", w, m.cov[members]) + np.einsum("k,ki,kj->ij", w, r, r)
-    return mu, 0.5 * (cov + cov.T)
+    label[seeds] = seeds
+    label[rest] = seeds[np.argmin(d2, axis=1)]
+    return label
 
 
 def reduce(
@@ -158,24 +147,11 @@ def reduce(
     cur = MPG(tangent[keep], mean[keep], cov[keep], lw[keep], m.uniform_log_weight, m.box, {})
     # 2. merge
     if merge_distance > 0 and len(cur) > 1:
-        label = _merge_groups(cur, merge_angle, merge_distance)
-        seeds = np.unique(label)
-        if seeds.size < len(cur):
-            nt, nm, nc, nl = [], [], [], []
-            for s in seeds:
-                members = np.nonzero(label == s)[0]
-                nl.append(logsumexp(cur.log_weight[members]))
-                nt.append(cur.tangent[s])
-                if members.size == 1:
-                    nm.append(cur.mean[s])
-                    nc.append(cur.cov[s])
-                else:
-                    mu, c = moment_match(cur, members, s)
-                    nm.append(mu)
-                    nc.append(c)
-            t2, m2, c2 = recenter_arrays(np.array(nt), np.array(nm), np.array(nc))
-            report["merged"] = len(cur) - seeds.size
-            cur = MPG(t2, m2, c2, np.array(nl), m.uniform_log_weight, m.box, {})
+        label = _merge_labels(cur, merge_angle, merge_distance)
+        n_groups = len(np.unique(label))
+        if n_groups < len(cur):
+            report["merged"] = len(cur) - n_groups
+            cur = _merge_by_label(cur, label)
     # 3. cap: the heaviest max_components stay as seeds; every other component is merged into
     # its nearest seed (Mahalanobis distance in the seed's chart) by moment matching, so the
     # mass and the spread it represents are kept rather than thrown onto the uniform component.
@@ -185,8 +161,8 @@ def reduce(
             report["capped"] = len(cur)
             cur = MPG(np.zeros((0, 4)), np.zeros((0, 6)), np.zeros((0, 6, 6)), np.zeros(0))
         else:
-            cur, n_capped = _cap_by_merging(cur, max_components)
-            report["capped"] = n_capped
+            report["capped"] = len(cur) - max_components
+            cur = _merge_by_label(cur, _cap_labels(cur, max_components))
     report["pruned_weight"] = pruned_w
     box = m.box
     lu = m.uniform_log_weight
