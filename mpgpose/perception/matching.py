@@ -104,14 +104,17 @@ def match_sift(
     taught_positions: np.ndarray | None = None,
     ratio: float = 0.7,
     same_point_radius: float = 0.003,
+    taught_groups: np.ndarray | None = None,
 ) -> Matches:
     """Match frame SIFT descriptors to taught ones: RootSIFT + position-aware ratio test.
 
     The default ratio 0.7 is what the acceptance test of taught features uses (docs/models.md).
+    ``taught_groups`` (symmetry groups) keeps symmetric copies from being each other's rivals.
     """
     from .sift import root_sift
 
     return ratio_match(
         root_sift(query_desc), root_sift(taught_desc), ratio,
         train_positions=taught_positions, same_point_radius=same_point_radius,
+        train_groups=taught_groups,
     )  # fmt: skip

@@ -222,6 +222,19 @@ def measure_keypoints(frame: Frame, uv: np.ndarray, angle: np.ndarray, cfg: Esti
     }, keep  # fmt: skip
 
 
+def group_members(groups: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All members of the groups of ``idx``: ``(owner (H,), member (H,))``, members ascending.
+
+    ``owner[h]`` is the position in ``idx`` whose group member ``member[h]`` is.
+    """
+    by_group = np.argsort(groups, kind="stable")
+    starts = np.searchsorted(groups[by_group], groups[idx])
+    counts = np.bincount(groups)[groups[idx]]
+    owner = np.repeat(np.arange(len(idx)), counts)
+    offset = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    return owner, by_group[np.repeat(starts, counts) + offset]
+
+
 def mixture_spread(m: MPG) -> tuple[int, float, float, float]:
     """Dominant component, its weight, rotation sd (deg, from Σ_rr) and translation sd (m)."""
     k = int(np.argmax(m.log_weight))
@@ -283,15 +296,8 @@ def estimate_object(frame: Frame, model, cfg: EstimateConfig) -> ObjectEstimate:
     labels: list = []
     matches = empty
     if len(sel) and len(feats):
-        mt = match_sift(kps.desc[sel], feats.descriptors, feats.positions, ratio=cfg.match_ratio)
-        # match_sift has no group argument: re-run the ratio test group-aware when needed.
-        if np.any(np.bincount(feats.sym_group) > 1):
-            from ..perception.matching import ratio_match
-            from ..perception.sift import root_sift
-
-            mt = ratio_match(root_sift(kps.desc[sel]), root_sift(feats.descriptors),
-                             cfg.match_ratio, train_positions=feats.positions,
-                             train_groups=feats.sym_group)  # fmt: skip
+        mt = match_sift(kps.desc[sel], feats.descriptors, feats.positions, ratio=cfg.match_ratio,
+                        taught_groups=feats.sym_group)  # fmt: skip
         q_idx = sel[mt.query]
         meas, keep = measure_keypoints(frame, kps.xy[q_idx], kps.angle[q_idx], cfg)
         taught = mt.train[keep]
@@ -301,14 +307,8 @@ def estimate_object(frame: Frame, model, cfg: EstimateConfig) -> ObjectEstimate:
             meas = {k: v[order] for k, v in meas.items()}
             taught, ratio = taught[order], ratio[order]
             # hypotheses: every symmetric copy of the matched taught feature
-            grp = feats.sym_group
-            hyp_f, hyp_t = [], []
-            for i, j in enumerate(taught):  # small loop over matches to gather group members
-                members = np.nonzero(grp == grp[j])[0]
-                hyp_f.append(np.full(len(members), i))
-                hyp_t.append(members)
-            hyp_f, hyp_t = np.concatenate(hyp_f), np.concatenate(hyp_t)
             n = len(order)
+            hyp_f, hyp_t = group_members(feats.sym_group, taught)
             # Features share error sources (depth bias, texture aliasing); treating them as
             # independent makes the fused posterior too sharp. Inflating each feature's
             # covariance by κ (tempering its likelihood by 1/κ) accounts for that.
