@@ -12,38 +12,10 @@ Public API (a contract)::
     mp.normalizer(mean_r, cov_rr)           # (K,3), (K,3,3) -> (K,)
 """
 
+from . import mpg
 from .errors import InputError, MpgposeError, ValidationError
-from .mpg import (
-    MPG,
-    PG,
-    Box,
-    compose,
-    fuse,
-    fuse_many,
-    inverse,
-    log_normalizer,
-    normalizer,
-    normalizer_quadrature,
-    reduce,
-    set_coefficients,
-)
+from .mpg import *  # noqa: F403  (the engine's public names, listed once in mpgpose.mpg.__all__)
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "MPG",
-    "PG",
-    "Box",
-    "InputError",
-    "MpgposeError",
-    "ValidationError",
-    "compose",
-    "fuse",
-    "fuse_many",
-    "inverse",
-    "log_normalizer",
-    "normalizer",
-    "normalizer_quadrature",
-    "reduce",
-    "set_coefficients",
-]
+__all__ = [*mpg.__all__, "InputError", "MpgposeError", "ValidationError"]
