@@ -106,29 +106,21 @@ class EstimateConfig:
 
 
 @dataclass
-class _KeypointCache:
-    frame_key: tuple
+class FrameKeypoints:
+    """SIFT keypoints of one frame: ``xy (n,2)`` px, ``angle (n,)`` rad, ``desc (n,128)``, and
+    the ``seconds`` their detection took (shared by all objects of the frame)."""
+
     xy: np.ndarray
     angle: np.ndarray
-    size: np.ndarray
     desc: np.ndarray
     seconds: float
 
 
-_CACHE: dict = {}
-
-
-def _keypoints(frame: Frame, cfg: EstimateConfig) -> tuple[_KeypointCache, bool]:
-    """SIFT of the frame, detected once per frame; ``True`` when detected by this call."""
-    key = (frame.scene_id, frame.im_id, id(frame.rgb))
-    if _CACHE.get("kp") is not None and _CACHE["kp"].frame_key == key:
-        return _CACHE["kp"], False
+def detect_keypoints(frame: Frame, cfg: EstimateConfig) -> FrameKeypoints:
+    """Detect the frame's SIFT keypoints (once per frame; every object uses them)."""
     t0 = time.perf_counter()
     kp, desc = detect_sift(frame.rgb, contrast_threshold=cfg.sift_contrast_threshold)
-    c = _KeypointCache(key, kp.xy, np.deg2rad(kp.angle_deg), kp.size, desc,
-                       time.perf_counter() - t0)  # fmt: skip
-    _CACHE["kp"] = c
-    return c, True
+    return FrameKeypoints(kp.xy, np.deg2rad(kp.angle_deg), desc, time.perf_counter() - t0)
 
 
 def back_project(K: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -278,10 +270,17 @@ def forward_reasoning(features: list[MPG], cfg: EstimateConfig, labels=None) -> 
     return post, trace
 
 
-def estimate_object(frame: Frame, model, cfg: EstimateConfig) -> ObjectEstimate:
-    """The posterior of one object in one frame (see the module docstring)."""
+def estimate_object(
+    frame: Frame, model, cfg: EstimateConfig, kps: FrameKeypoints | None = None,
+    charge_detection: bool = True,
+) -> ObjectEstimate:  # fmt: skip
+    """The posterior of one object in one frame (see the module docstring).
+
+    ``kps``: the frame's keypoints when already detected (else detected here);
+    ``charge_detection``: add their detection time to this object's ``features_s``.
+    """
     t0 = time.perf_counter()
-    kps, fresh = _keypoints(frame, cfg)
+    kps = detect_keypoints(frame, cfg) if kps is None else kps
     sel = np.arange(len(kps.xy))
     region = frame.regions.get(model.obj_id)
     if region is not None and len(sel):
@@ -329,7 +328,7 @@ def estimate_object(frame: Frame, model, cfg: EstimateConfig) -> ObjectEstimate:
                        "kind": np.zeros(n, int), "K": frame.K}  # fmt: skip
     t1 = time.perf_counter()
     # the frame's SIFT time is charged to the first object only (it is shared)
-    features_s = (kps.seconds if fresh else 0.0) + (t1 - t0)
+    features_s = (kps.seconds if charge_detection else 0.0) + (t1 - t0)
     if mixtures:
         post, trace = forward_reasoning(mixtures, cfg, labels)
     else:
@@ -350,5 +349,9 @@ def estimate_frame(
 
     ``rng`` is accepted for estimators that sample; this one is deterministic.
     """
-    objs = frame.objects or sorted(models)
-    return [estimate_object(frame, models[o], cfg) for o in objs if o in models]
+    objs = [o for o in (frame.objects or sorted(models)) if o in models]
+    if not objs:
+        return []
+    kps = detect_keypoints(frame, cfg)
+    # the shared detection time is charged to the first object only
+    return [estimate_object(frame, models[o], cfg, kps, i == 0) for i, o in enumerate(objs)]
