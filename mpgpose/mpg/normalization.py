@@ -71,9 +71,9 @@ def log_normalizer_terms(
 
     No eigen-decomposition or inverse per term: with the invariants of ``Σ`` (``c1 = tr Σ``,
     ``c2`` = sum of principal 2×2 minors, ``c3 = det Σ``) and ``a_k = μᵀ Σ^k μ``,
-    ``det(I + 2bΣ) = 1 + 2b c1 + 4b² c2 + 8b³ c3`` and, by Cayley–Hamilton for ``M = Σ + sI``
-    (``s = 1/(2b)``), ``μᵀ M⁻¹ μ = (a2' − tr(M) a1' + c2(M) a0) / det M`` with
-    ``a2' = a_2 + 2s a_1 + s² a_0`` and ``a1' = a_1 + s a_0``. All per-term work is scalar.
+    ``det(I + 2bΣ) = (2b)³ det M`` for ``M = Σ + sI``, ``s = 1/(2b)``, and by Cayley–Hamilton
+    ``μᵀ M⁻¹ μ = (|Mμ|² − tr(M) μᵀMμ + c2(M)|μ|²) / det M = (e0 + s e1 + s² a_0) / det M`` with
+    ``e0 = a_2 − c1 a_1 + c2 a_0`` and ``e1 = c1 a_0 − a_1``. All per-term work is scalar.
     """
     a, b = active_coefficients() if coefficients is None else coefficients
     a = np.asarray(a, dtype=float)[None, :]
@@ -91,16 +91,14 @@ def log_normalizer_terms(
     a0 = np.sum(mu * mu, axis=1)[:, None]
     a1 = np.sum(mu * Smu, axis=1)[:, None]
     a2 = np.sum(Smu * Smu, axis=1)[:, None]
-    c1, c2, c3 = c1[:, None], c2[:, None], c3[:, None]
+    # Numerator of μᵀ M⁻¹ μ collapses to e0 + s e1 + s² a0 (per component e0, e1), and
+    # det(I + 2bΣ) = (2b)³ det M, so each term needs two Horner steps, one log and one division.
+    e0 = a2 - c1[:, None] * a1 + c2[:, None] * a0
+    e1 = c1[:, None] * a0 - a1
     s = 0.5 / b
-    det_m = c3 + s * (c2 + s * (c1 + s))
-    quad = (
-        (a2 + s * (2.0 * a1 + s * a0))
-        - (c1 + 3.0 * s) * (a1 + s * a0)
-        + (c2 + s * (2.0 * c1 + 3.0 * s)) * a0
-    ) / det_m
-    log_det = np.log1p(2.0 * b * (c1 + 2.0 * b * (c2 + 2.0 * b * c3)))
-    return np.log(a) - 0.5 * log_det - 0.5 * quad
+    det_m = c3[:, None] + s * (c2[:, None] + s * (c1[:, None] + s))
+    quad = (e0 + s * (e1 + s * a0)) / det_m
+    return (np.log(a) - 1.5 * np.log(2.0 * b)) - 0.5 * (np.log(det_m) + quad)
 
 
 def log_normalizer(
