@@ -56,14 +56,27 @@ def cho_solve(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     return solve_upper_t(L, solve_lower(L, B))
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a × b`` over the last axis (length 3), broadcasting; same result as ``np.cross``.
+
+    ``np.cross`` re-arranges axes on every call, which dominates on the small arrays of a
+    fusion step; this is plain elementwise arithmetic.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def inv3(M: np.ndarray) -> np.ndarray:
     """Inverse of 3×3 matrices ``(P,3,3)`` by the adjugate (its rows are cross products)."""
     a, b, c = M[:, 0], M[:, 1], M[:, 2]
-    bc, ca, ab = np.cross(b, c), np.cross(c, a), np.cross(a, b)
+    bc, ca, ab = cross(b, c), cross(c, a), cross(a, b)
     det = np.sum(a * bc, axis=-1)
     return np.stack([bc, ca, ab], axis=-1) / det[:, None, None]
 
 
 def det3(M: np.ndarray) -> np.ndarray:
     """Determinants of 3×3 matrices ``(P,3,3)``."""
-    return np.sum(M[:, 0] * np.cross(M[:, 1], M[:, 2]), axis=-1)
+    return np.sum(M[:, 0] * cross(M[:, 1], M[:, 2]), axis=-1)

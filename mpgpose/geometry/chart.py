@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..linalg import cross
 from .quaternion import qconj, qmul, skew
 
 
@@ -37,7 +38,7 @@ def gibbs_compose(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     u = np.asarray(u, dtype=float)
     v = np.asarray(v, dtype=float)
     den = 1.0 - np.sum(u * v, axis=-1, keepdims=True)
-    return (u + v + np.cross(u, v)) / den
+    return (u + v + cross(u, v)) / den
 
 
 def gibbs_compose_jacobians(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -46,7 +47,7 @@ def gibbs_compose_jacobians(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, n
     v = np.asarray(v, dtype=float)
     u, v = np.broadcast_arrays(u, v)
     den = 1.0 - np.sum(u * v, axis=-1)[..., None, None]
-    num = (u + v + np.cross(u, v))[..., :, None]
+    num = (u + v + cross(u, v))[..., :, None]
     eye = np.eye(3)
     # d(u×v)/du = -[v]×,  d(u×v)/dv = [u]×,  d(den)/du = -vᵀ,  d(den)/dv = -uᵀ.
     j_u = (eye - skew(v)) / den + num * v[..., None, :] / den**2
@@ -79,5 +80,5 @@ def gibbs_rotate(x: np.ndarray, v: np.ndarray) -> np.ndarray:
     """``R(x) v = v + 2 (x×v + x×(x×v)) / (1+|x|²)`` without forming matrices; broadcasts."""
     x = np.asarray(x, dtype=float)
     v = np.asarray(v, dtype=float)
-    xv = np.cross(x, v)
-    return v + 2.0 * (xv + np.cross(x, xv)) / (1.0 + np.sum(x * x, axis=-1, keepdims=True))
+    xv = cross(x, v)
+    return v + 2.0 * (xv + cross(x, xv)) / (1.0 + np.sum(x * x, axis=-1, keepdims=True))

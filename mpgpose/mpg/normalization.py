@@ -28,6 +28,8 @@ import numpy as np
 from scipy import integrate
 from scipy.special import logsumexp
 
+from ..linalg import cross
+
 _ACTIVE: tuple[np.ndarray, np.ndarray] | None = None
 _ACTIVE_NAME: str | None = None
 
@@ -86,7 +88,7 @@ def log_normalizer_terms(
         + S[:, 0, 0] * S[:, 2, 2] - S[:, 0, 2] * S[:, 2, 0]
         + S[:, 1, 1] * S[:, 2, 2] - S[:, 1, 2] * S[:, 2, 1]
     )  # fmt: skip
-    c3 = np.sum(S[:, 0] * np.cross(S[:, 1], S[:, 2]), axis=-1)
+    c3 = np.sum(S[:, 0] * cross(S[:, 1], S[:, 2]), axis=-1)
     Smu = np.einsum("kij,kj->ki", S, mu)
     a0 = np.sum(mu * mu, axis=1)[:, None]
     a1 = np.sum(mu * Smu, axis=1)[:, None]
