@@ -9,6 +9,10 @@ rectify_alpha: 0.0          # raw stereo pairs: free scaling of the rectificatio
 min_detection_score: 0.0    # --detections: ignore detections scoring below this
 # (stereo matcher settings: configs/stereo.yaml; add a `stereo:` mapping here to override them)
 
+# ---------------------------------------------------------------- feature sources
+features: [sift]            # sources fused for every object (merged, most distinctive first):
+                            # sift = SIFT keypoints matched to the taught descriptors
+
 # ---------------------------------------------------------------- SIFT and matching
 sift_contrast_threshold: 0.04   # OpenCV SIFT contrast threshold
 match_ratio: 0.7                # Lowe ratio (RootSIFT); symmetric copies are not rivals

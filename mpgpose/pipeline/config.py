@@ -1,0 +1,87 @@
+"""Settings of the per-frame estimator (``configs/estimate.yaml`` documents each one)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import yaml
+
+from ..errors import InputError
+
+# Keys of configs/estimate.yaml that belong to the frame loader, not to the estimator.
+_FRAME_KEYS = {"depth_noise", "stereo", "rectify_alpha", "min_detection_score"}
+
+
+@dataclass
+class EstimateConfig:
+    """Settings of the per-frame estimator (``configs/estimate.yaml`` documents each one).
+
+    Lengths in metres, angles in degrees.
+    """
+
+    # feature sources fused for every object, in this order of preference (see FEATURE_SOURCES)
+    features: list = field(default_factory=lambda: ["sift"])
+    # SIFT and matching
+    sift_contrast_threshold: float = 0.04
+    match_ratio: float = 0.7
+    # keypoint sensor model
+    depth_window_px: int = 2
+    max_depth_spread_m: float = 0.01
+    pixel_sd_px: float = 1.0
+    angle_sd_deg: float = 12.0
+    normal_window_px: int = 6
+    normal_sd_min_deg: float = 4.0
+    normal_max_tilt_deg: float = 80.0
+    cone_prior_deg: float = 20.0
+    p_wrong: float = 0.25
+    covariance_inflation: float = 1.0
+    split_tolerance: float = 1e9  # no splitting: see configs/estimate.yaml
+    box_min: list = field(default_factory=lambda: [-1.5, -1.5, 0.1])
+    box_max: list = field(default_factory=lambda: [1.5, 1.5, 3.0])
+    # forward reasoning
+    max_features: int = 60
+    min_features: int = 8
+    stop_mode_weight: float = 0.9
+    stop_rot_sd_deg: float = 0.5
+    stop_trans_sd_m: float = 0.001
+    prune_mass: float = 1e-3
+    merge_distance: float = 0.5
+    max_components: int = 32
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> EstimateConfig:
+        """Load from YAML; unknown keys are errors naming the file and key."""
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except FileNotFoundError:
+            raise InputError("config file not found", file=str(path)) from None
+        except yaml.YAMLError as exc:
+            raise InputError(f"not valid YAML: {exc}", file=str(path)) from None
+        if not isinstance(data, dict):
+            raise InputError("expected a mapping at the top level", file=str(path))
+        known = {f.name: f for f in fields(cls)}
+        kw = {}
+        for key, val in data.items():
+            if key in _FRAME_KEYS:
+                continue
+            if key not in known:
+                raise InputError("unknown setting", file=str(path), field=key)
+            default = getattr(cls(), key)
+            try:
+                if isinstance(default, list):
+                    item = type(default[0]) if default else float
+                    if not isinstance(val, list):
+                        raise TypeError
+                    kw[key] = [item(v) for v in val]
+                else:
+                    kw[key] = type(default)(val)
+            except (TypeError, ValueError):
+                raise InputError(
+                    f"expected {type(default).__name__}, got {val!r}", file=str(path), field=key
+                ) from None
+        return cls(**kw)
+
+    def to_dict(self) -> dict:
+        return asdict(self)

@@ -1,0 +1,213 @@
+"""SIFT keypoint feature source: detect, match to the taught descriptors, measure, -> mixtures.
+
+For each object of a frame:
+
+1. SIFT keypoints of the frame (detected once per frame, :func:`prepare`) inside the object's
+   region;
+2. matched to the taught descriptors (RootSIFT, ratio test in which symmetric copies and
+   near-duplicates of the best feature are not rivals);
+3. for each match, the 3-D point from the depth (median of a small window; keypoints on a depth
+   discontinuity are dropped) with its covariance, the surface normal from a plane fit of the
+   local depth (or the visibility-cone prior where no plane fits), and the direction of the
+   keypoint angle on that plane -> a feature-pose PG -> the object-pose mixture
+   (:mod:`mpgpose.sensors.keypoint`), with a uniform component for a wrong match.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..mpg.mixture import Box
+from ..perception.matching import match_sift
+from ..perception.sift import detect_sift
+from ..sensors.keypoint import object_pose_mixtures
+from .config import EstimateConfig
+from .feature_set import KIND_SIFT, FeatureSet
+from .types import Frame
+
+
+@dataclass
+class FrameKeypoints:
+    """SIFT keypoints of one frame: ``xy (n,2)`` px, ``angle (n,)`` rad, ``desc (n,128)``, and
+    the ``seconds`` their detection took (shared by all objects of the frame)."""
+
+    xy: np.ndarray
+    angle: np.ndarray
+    desc: np.ndarray
+    seconds: float
+
+
+def detect_keypoints(frame: Frame, cfg: EstimateConfig) -> FrameKeypoints:
+    """Detect the frame's SIFT keypoints (once per frame; every object uses them)."""
+    t0 = time.perf_counter()
+    kp, desc = detect_sift(frame.rgb, contrast_threshold=cfg.sift_contrast_threshold)
+    return FrameKeypoints(kp.xy, np.deg2rad(kp.angle_deg), desc, time.perf_counter() - t0)
+
+
+def back_project(K: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """Camera-frame points ``(n,3)`` of pixels ``uv (n,2)`` at depths ``z (n,)``."""
+    x = (uv[:, 0] - K[0, 2]) / K[0, 0]
+    y = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    return np.stack([x * z, y * z, z], axis=1)
+
+
+def _patches(img: np.ndarray, uv: np.ndarray, r: int) -> tuple[np.ndarray, np.ndarray]:
+    """Values ``(n, (2r+1)²)`` of ``img`` around rounded pixels and their pixel coords."""
+    H, W = img.shape
+    off = np.arange(-r, r + 1)
+    du, dv = np.meshgrid(off, off)
+    u = np.clip(np.rint(uv[:, 0]).astype(int)[:, None] + du.ravel()[None], 0, W - 1)
+    v = np.clip(np.rint(uv[:, 1]).astype(int)[:, None] + dv.ravel()[None], 0, H - 1)
+    return img[v, u], np.stack([u, v], axis=-1).astype(float)
+
+
+def measure_keypoints(frame: Frame, uv: np.ndarray, angle: np.ndarray, cfg: EstimateConfig):
+    """3-D points, covariances, normals and directions of keypoints (camera frame).
+
+    Returns a dict of arrays for the kept keypoints and ``keep`` (bool mask over the input).
+    """
+    K = frame.K
+    z_patch, _ = _patches(frame.depth, uv, cfg.depth_window_px)
+    sd_patch, _ = _patches(frame.depth_sd, uv, 0)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows: no depth there
+        z = np.nanmedian(z_patch, axis=1)
+        # robust spread (20-80 % range): a window across a depth edge is not one surface
+        spread = np.nanpercentile(z_patch, 80, axis=1) - np.nanpercentile(z_patch, 20, axis=1)
+    sd_z = np.where(np.isfinite(sd_patch[:, 0]), sd_patch[:, 0], 0.002)
+    valid_frac = np.mean(np.isfinite(z_patch), axis=1)
+    max_spread = np.maximum(cfg.max_depth_spread_m, 4.0 * sd_z)
+    keep = np.isfinite(z) & (valid_frac >= 0.5) & (spread <= max_spread)
+    uv, angle, z, sd_z = uv[keep], angle[keep], z[keep], sd_z[keep]
+    P = back_project(K, uv, z)
+    ray = P / z[:, None]  # dP/dz
+    # Σ_P: depth noise along dP/dz plus pixel noise across (dP/du = z K⁻¹ e_u).
+    du = np.array([z / K[0, 0], np.zeros_like(z), np.zeros_like(z)]).T
+    dv = np.array([np.zeros_like(z), z / K[1, 1], np.zeros_like(z)]).T
+    ps2 = cfg.pixel_sd_px**2
+    cov_P = sd_z[:, None, None] ** 2 * ray[:, :, None] * ray[:, None, :] + ps2 * (
+        du[:, :, None] * du[:, None, :] + dv[:, :, None] * dv[:, None, :]
+    )
+    # Normal: plane fit (PCA) of the local depth; fall back on the visibility-cone prior.
+    zn, pix = _patches(frame.depth, uv, cfg.normal_window_px)
+    n_pts = zn.shape[1]
+    pts = back_project(K, pix.reshape(-1, 2), zn.reshape(-1)).reshape(len(uv), n_pts, 3)
+    ok_pt = np.isfinite(pts).all(axis=2) & (
+        np.abs(zn - z[:, None]) < 3 * np.maximum(cfg.max_depth_spread_m, 4 * sd_z)[:, None]
+    )
+    cnt = ok_pt.sum(axis=1)
+    w = ok_pt[:, :, None].astype(float)
+    pts0 = np.where(ok_pt[:, :, None], pts, 0.0)
+    centroid = (pts0 * w).sum(axis=1) / np.maximum(cnt, 1)[:, None]
+    d = (pts0 - centroid[:, None]) * w
+    C = np.einsum("npi,npj->nij", d, d) / np.maximum(cnt, 1)[:, None, None]
+    lam, U = np.linalg.eigh(C + 1e-18 * np.eye(3))
+    normal = U[:, :, 0]
+    normal = np.where((np.sum(normal * P, axis=1) > 0)[:, None], -normal, normal)  # face camera
+    extent = np.sqrt(np.maximum(lam[:, 1], 1e-18))
+    resid = np.sqrt(np.maximum(lam[:, 0], 0.0))
+    # Tilt uncertainty of a least-squares plane: point scatter over (extent · sqrt(n)), with a
+    # factor 2 of margin for correlated depth errors and curvature inside the window.
+    fit_sd = 2.0 * np.arctan2(np.maximum(resid, sd_z), extent * np.sqrt(np.maximum(cnt, 1)))
+    view = -P / np.linalg.norm(P, axis=1, keepdims=True)
+    tilt = np.arccos(np.clip(np.sum(normal * view, axis=1), -1, 1))
+    fitted = (cnt >= 0.5 * n_pts) & (tilt < np.deg2rad(cfg.normal_max_tilt_deg))
+    normal = np.where(fitted[:, None], normal, view)
+    normal_sd = np.where(
+        fitted,
+        np.maximum(fit_sd, np.deg2rad(cfg.normal_sd_min_deg)),
+        np.deg2rad(cfg.cone_prior_deg),
+    )
+    # Direction of the keypoint angle on the tangent plane: a pixel along the angle, cast onto
+    # the plane through P with that normal (the teaching used the same construction).
+    uv2 = uv + 5.0 * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    ray2 = back_project(K, uv2, np.ones(len(uv2)))
+    s = np.sum(P * normal, axis=1) / np.sum(ray2 * normal, axis=1)
+    dir_cam = ray2 * s[:, None] - P
+    dir_cam -= np.sum(dir_cam * normal, axis=1, keepdims=True) * normal
+    good = np.isfinite(dir_cam).all(axis=1) & (np.linalg.norm(dir_cam, axis=1) > 1e-9) & (s > 0)
+    idx = np.nonzero(keep)[0][good]
+    keep = np.zeros(len(keep), bool)
+    keep[idx] = True
+    return {
+        "uv": uv[good], "P": P[good], "cov_P": cov_P[good], "normal": normal[good],
+        "normal_sd": normal_sd[good], "dir": dir_cam[good], "fitted": fitted[good],
+    }, keep  # fmt: skip
+
+
+def group_members(groups: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """All members of the groups of ``idx``: ``(owner (H,), member (H,))``, members ascending.
+
+    ``owner[h]`` is the position in ``idx`` whose group member ``member[h]`` is.
+    """
+    by_group = np.argsort(groups, kind="stable")
+    starts = np.searchsorted(groups[by_group], groups[idx])
+    counts = np.bincount(groups)[groups[idx]]
+    owner = np.repeat(np.arange(len(idx)), counts)
+    offset = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    return owner, by_group[np.repeat(starts, counts) + offset]
+
+
+def prepare(frame: Frame, cfg: EstimateConfig) -> FrameKeypoints:
+    """The frame's keypoints, shared by every object (:func:`detect_keypoints`)."""
+    return detect_keypoints(frame, cfg)
+
+
+def in_region(xy: np.ndarray, region: np.ndarray | None) -> np.ndarray:
+    """Indices of the pixels ``xy (n,2)`` inside ``region`` (all of them when None)."""
+    sel = np.arange(len(xy))
+    if region is None or not len(sel):
+        return sel
+    u = np.clip(np.rint(xy[:, 0]).astype(int), 0, region.shape[1] - 1)
+    v = np.clip(np.rint(xy[:, 1]).astype(int), 0, region.shape[0] - 1)
+    return sel[region[v, u]]
+
+
+def widen(sd: np.ndarray, inflation: float) -> np.ndarray:
+    """Angle sd whose Gibbs variance ``tan²(sd/2)`` is ``inflation`` times larger."""
+    return 2.0 * np.arctan(np.sqrt(inflation) * np.tan(0.5 * sd))
+
+
+def features(
+    frame: Frame, model, cfg: EstimateConfig, kps: FrameKeypoints, region: np.ndarray | None
+) -> FeatureSet:
+    """Object-pose mixtures of the SIFT matches of ``model`` in ``frame`` (module docstring).
+
+    ``rank`` is the ratio-test value of each match (most distinctive first).
+    """
+    sel = in_region(kps.xy, region)
+    feats = model.features
+    if not len(sel) or not len(feats):
+        return FeatureSet.empty()
+    box = Box(np.asarray(cfg.box_min, float), np.asarray(cfg.box_max, float))
+    mt = match_sift(kps.desc[sel], feats.descriptors, feats.positions, ratio=cfg.match_ratio,
+                    taught_groups=feats.sym_group)  # fmt: skip
+    q_idx = sel[mt.query]
+    meas, keep = measure_keypoints(frame, kps.xy[q_idx], kps.angle[q_idx], cfg)
+    taught = mt.train[keep]
+    ratio = mt.ratio[keep]
+    order = np.argsort(ratio, kind="stable")[: cfg.max_features]  # most distinctive first
+    if not len(order):
+        return FeatureSet.empty()
+    meas = {k: v[order] for k, v in meas.items()}
+    taught, ratio = taught[order], ratio[order]
+    n = len(order)
+    # hypotheses: every symmetric copy of the matched taught feature
+    hyp_f, hyp_t = group_members(feats.sym_group, taught)
+    # Features share error sources (depth bias, texture aliasing); treating them as independent
+    # makes the fused posterior too sharp. Inflating each feature's covariance by κ (tempering
+    # its likelihood by 1/κ) accounts for that.
+    infl = cfg.covariance_inflation
+    mixtures = object_pose_mixtures(
+        meas["P"], infl * meas["cov_P"], meas["normal"], widen(meas["normal_sd"], infl),
+        meas["dir"], np.full(n, widen(np.deg2rad(cfg.angle_sd_deg), infl)),
+        hyp_f, feats.positions[hyp_t], feats.normals[hyp_t], feats.ref_dirs[hyp_t],
+        np.full(n, cfg.p_wrong), box, cfg.split_tolerance,
+    )  # fmt: skip
+    matches = {"uv": meas["uv"], "p_obj": feats.positions[taught], "p_cam": meas["P"],
+               "kind": np.full(n, KIND_SIFT)}  # fmt: skip
+    return FeatureSet(mixtures, [f"sift:{int(j)}" for j in taught], ratio, matches)
