@@ -48,6 +48,14 @@ def estimate_cmd(
         "scene_id, im_id), so results do not depend on --workers."),
     workers: int = typer.Option(
         1, "--workers", help="Local worker processes (spawned; each loads the models once)."),
+    scheduler: str = typer.Option(
+        None, "--scheduler", help="Run the frames as tasks of a running Dask cluster: its "
+        "scheduler address tcp://HOST:PORT (workers: 'dask worker tcp://HOST:PORT'; paths must "
+        "be readable on every worker). Results come back and are written here.",
+        show_default=False),
+    scheduler_file: Path = typer.Option(
+        None, "--scheduler-file", help="Like --scheduler, with the JSON file written by "
+        "'dask scheduler --scheduler-file FILE'.", show_default=False),
     keep_going: bool = typer.Option(
         False, "--keep-going", help="Record a failing frame (status.json: reason) and go on. "
         "Without it the first failure stops the run: exit 2 if the failure is an input problem, "
@@ -108,7 +116,7 @@ def estimate_cmd(
         gt_boxes=gt_boxes, samples=samples, seed=seed, workers=workers, keep_going=keep_going,
         plots=plots, max_frames=max_frames,
         im_ids=list(im_id) if (im_id and single is None) else None, debug=debug,
-        progress=progress,
+        progress=progress, scheduler=scheduler, scheduler_file=scheduler_file,
     )  # fmt: skip
     try:
         summary = run_estimate(opts)

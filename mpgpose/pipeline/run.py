@@ -5,14 +5,19 @@ For every planned frame (scenes from :func:`mpgpose.io.dataset.list_scenes`, ima
 does not exist yet:
 
 1. load it (:mod:`mpgpose.pipeline.frames`), call the estimator's ``estimate_frame`` with the
-   models (loaded once per process; worker processes load them in their initializer) and a
-   generator seeded from ``(seed, scene_id, im_id)`` only, so results do not depend on worker
-   scheduling;
-2. write the frame's files (:mod:`mpgpose.io.dataset` layout) into a hidden temporary folder,
-   ``done.json`` last, then rename the folder into place: a frame folder exists complete or
-   not at all;
+   models (loaded once per process: worker processes load them in their initializer, Dask
+   workers on their first task, :mod:`mpgpose.pipeline.distributed`) and a generator seeded
+   from ``(seed, scene_id, im_id)`` only, so results do not depend on worker scheduling, and
+   render the frame's files (:mod:`mpgpose.io.dataset` layout) in memory
+   (:func:`compute_frame`);
+2. in this process, write them into a hidden temporary folder, ``done.json`` last, then rename
+   the folder into place (:func:`commit_frame`): a frame folder exists complete or not at all;
 3. at the end rebuild ``results.csv`` (BOP) from every finished frame under ``OUT/frames``
    (sorted, atomic), write ``status.json`` and ``summary.json``.
+
+Frames are computed by an executor (:class:`SerialExecutor`, :class:`PoolExecutor` for
+``workers > 1``, :class:`~mpgpose.pipeline.distributed.DaskExecutor` for a Dask scheduler);
+they all feed the same result handling in :func:`run_estimate`.
 
 Failures: a frame that raises is recorded with its reason. With ``keep_going`` the run goes on;
 without it the first failure stops the run (frames already finished stay, the run files are
@@ -115,6 +120,8 @@ class RunOptions:
     im_ids: list[int] | None = None
     debug: bool = False
     progress: bool = True
+    scheduler: str | None = None
+    scheduler_file: Path | None = None
 
 
 class FrameFailed(Exception):
@@ -380,15 +387,37 @@ def _write_frame(job: FrameJob, lf: LoadedFrame, ests: list, time_s: float, dest
     return done
 
 
-def process_frame(job: FrameJob) -> dict:
-    """Estimate and write one frame; never raises: returns a status record.
+def _failed(rec: dict, exc: BaseException, debug: bool | None = None) -> dict:
+    """``rec`` marked failed by ``exc`` (one-line reason; internal errors name the type).
 
-    The record has ``scene_id``, ``im_id``, ``status`` (``done``/``failed``), ``reason``,
-    ``user_error``, ``objects``, ``time_s``, ``features_s``, ``reasoning_s``, ``results``.
+    The traceback is kept when ``debug`` (default: this process's ``--debug`` setting).
     """
-    out = Path(_STATE["out"])
-    final = frame_dir(out, job.scene_id, job.im_id)
-    tmp = None
+    text = str(exc).splitlines()[0] if str(exc).strip() else ""
+    reason = text if isinstance(exc, MpgposeError) else type(exc).__name__
+    if text and not isinstance(exc, MpgposeError):
+        reason = f"{reason}: {text}"
+    rec.update({"status": "failed", "reason": reason,
+                "user_error": isinstance(exc, MpgposeError), "objects": []})  # fmt: skip
+    if _STATE.get("debug") if debug is None else debug:
+        rec["traceback"] = "".join(traceback.format_exception(exc))
+    return rec
+
+
+def compute_frame(job: FrameJob) -> dict:
+    """Estimate one frame and render its files in memory; never raises: returns a record.
+
+    Runs wherever frames are computed (this process, a pool process or a Dask worker; the
+    per-process state comes from :func:`_init_process`). The files are rendered by
+    :func:`_write_frame` into a private temporary folder and read back, so their bytes do not
+    depend on where the frame ran; :func:`commit_frame` writes them into the output folder.
+
+    Returns
+    -------
+    dict
+        ``scene_id``, ``im_id``, ``status`` (``done``/``failed``), ``reason``, ``user_error``,
+        ``objects``, ``time_s``, ``features_s``, ``reasoning_s``, ``results`` and, when done,
+        ``files``: ``[(name, bytes), ...]`` with ``done.json`` last.
+    """
     rec = {"scene_id": job.scene_id, "im_id": job.im_id}
     try:
         t0 = time.perf_counter()
@@ -397,9 +426,37 @@ def process_frame(job: FrameJob) -> dict:
         ests = _STATE["estimator"].estimate_frame(lf.frame, _STATE["models"],
                                                   _STATE["est_cfg"], rng)  # fmt: skip
         time_s = time.perf_counter() - t0
+        with tempfile.TemporaryDirectory(prefix="mpgpose-frame-") as d:
+            done = _write_frame(job, lf, list(ests), time_s, Path(d))
+            names = sorted(p.name for p in Path(d).iterdir() if p.name != DONE_JSON)
+            files = [(n, (Path(d) / n).read_bytes()) for n in [*names, DONE_JSON]]
+        rec.update(done)
+        rec.update({"status": "done", "reason": "", "files": files})
+    except Exception as exc:  # recorded, the caller decides whether to stop
+        _failed(rec, exc)
+    return rec
+
+
+def commit_frame(out: Path, rec: dict) -> dict:
+    """Write a done record's files as ``OUT/frames/SSSSSS_IIIIII`` atomically; never raises.
+
+    The files go into a hidden temporary folder beside the final one (``done.json`` last),
+    which is then renamed into place: a frame folder exists complete or not at all. A frame
+    folder that already has ``done.json`` is never replaced (the record is returned as done
+    without writing). Returns the record without ``files`` (failed if writing failed).
+    """
+    files = rec.pop("files", None)
+    if rec.get("status") != "done" or files is None:
+        return rec
+    final = frame_dir(out, rec["scene_id"], rec["im_id"])
+    if (final / DONE_JSON).is_file():  # finished meanwhile (e.g. by another client)
+        return rec
+    tmp = None
+    try:
         final.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".partial", dir=final.parent))
-        done = _write_frame(job, lf, list(ests), time_s, tmp)
+        for name, data in files:
+            (tmp / name).write_bytes(data)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o777 & ~umask)
@@ -407,21 +464,81 @@ def process_frame(job: FrameJob) -> dict:
             shutil.rmtree(final)
         os.replace(tmp, final)
         tmp = None
-        rec.update(done)
-        rec.update({"status": "done", "reason": ""})
-    except Exception as exc:  # recorded, the caller decides whether to stop
-        text = str(exc).splitlines()[0] if str(exc).strip() else ""
-        reason = text if isinstance(exc, MpgposeError) else type(exc).__name__
-        if text and not isinstance(exc, MpgposeError):
-            reason = f"{reason}: {text}"
-        rec.update({"status": "failed", "reason": reason,
-                    "user_error": isinstance(exc, MpgposeError), "objects": []})  # fmt: skip
-        if _STATE.get("debug"):
-            rec["traceback"] = traceback.format_exc()
+    except Exception as exc:
+        _failed(rec, exc)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     return rec
+
+
+def process_frame(job: FrameJob) -> dict:
+    """Estimate and write one frame (:func:`compute_frame` then :func:`commit_frame`)."""
+    return commit_frame(Path(_STATE["out"]), compute_frame(job))
+
+
+# ---------------------------------------------------------------------- executors
+class SerialExecutor:
+    """Frames one after the other in this process (``--workers 1``).
+
+    Every executor has the same interface: ``results(jobs)`` yields ``(job, record)`` of
+    :func:`compute_frame` as frames finish (any order), ``stop()`` drops the frames not
+    started yet (frames in flight are still yielded), ``close()`` releases resources.
+    """
+
+    def __init__(self, payload: dict, models: dict):
+        _init_process({**payload, "models": models})
+        self._stopped = False
+
+    def results(self, jobs: list[FrameJob]):
+        for j in jobs:
+            if self._stopped:
+                return
+            yield j, compute_frame(j)
+
+    def stop(self) -> None:
+        self._stopped = True
+
+    def close(self) -> None:
+        _STATE.clear()
+
+
+class PoolExecutor:
+    """Frames on ``workers`` spawned local processes, each loading the models once."""
+
+    def __init__(self, payload: dict, workers: int):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        self._ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
+                                       initializer=_init_process, initargs=(payload,))  # fmt: skip
+        self._futs: dict = {}
+
+    def results(self, jobs: list[FrameJob]):
+        from concurrent.futures import as_completed
+
+        self._futs = {self._ex.submit(compute_frame, j): j for j in jobs}
+        for fut in as_completed(self._futs):
+            if not fut.cancelled():
+                yield self._futs[fut], fut.result()
+
+    def stop(self) -> None:
+        for f in self._futs:
+            f.cancel()
+
+    def close(self) -> None:
+        self._ex.shutdown(wait=True, cancel_futures=True)
+
+
+def _make_executor(opts: RunOptions, payload: dict, models: dict, n_todo: int):
+    """The executor of ``opts``: Dask (``scheduler``/``scheduler_file``), a pool, or serial."""
+    if opts.scheduler is not None or opts.scheduler_file is not None:
+        from .distributed import DaskExecutor
+
+        return DaskExecutor(payload, scheduler=opts.scheduler, scheduler_file=opts.scheduler_file)
+    if opts.workers == 1 or n_todo <= 1:
+        return SerialExecutor(payload, models)
+    return PoolExecutor(payload, min(opts.workers, n_todo))
 
 
 # ---------------------------------------------------------------------- planning
@@ -482,6 +599,10 @@ def _validate(opts: RunOptions) -> None:
                         ("--workers", opts.workers, 1)):  # fmt: skip
         if v < lo:
             raise InputError(f"must be >= {lo}, got {v}", field=name)
+    if opts.scheduler is not None or opts.scheduler_file is not None:
+        from .distributed import validate_scheduler_options
+
+        validate_scheduler_options(opts.scheduler, opts.scheduler_file, opts.workers)
     if opts.max_frames is not None and opts.max_frames < 1:
         raise InputError(f"must be >= 1, got {opts.max_frames}", field="--max-frames")
     out = Path(opts.out)
@@ -579,6 +700,8 @@ def _write_run_files(out: Path, opts: RunOptions, records: dict, skipped: set, n
         "samples": opts.samples,
         "seed": opts.seed,
         "workers": opts.workers,
+        "scheduler": opts.scheduler,
+        "scheduler_file": None if opts.scheduler_file is None else str(opts.scheduler_file),
         "keep_going": opts.keep_going,
         "plots": opts.plots,
         "max_frames": opts.max_frames,
@@ -671,8 +794,9 @@ def run_estimate(opts: RunOptions, estimator: Estimator | None = None) -> RunSum
     opts
         :class:`RunOptions`.
     estimator
-        The per-frame estimator; default :func:`default_estimator`. With ``workers > 1`` its
-        functions must be importable module-level functions (worker processes are spawned).
+        The per-frame estimator; default :func:`default_estimator`. With ``workers > 1`` or a
+        Dask scheduler its functions must be importable module-level functions (they are
+        pickled by reference into spawned processes or Dask workers).
 
     Raises
     ------
@@ -722,48 +846,27 @@ def run_estimate(opts: RunOptions, estimator: Estimator | None = None) -> RunSum
     finished = _finished_frames(out)
     skipped = {(j.scene_id, j.im_id) for j in jobs if (j.scene_id, j.im_id) in finished}
     todo = [j for j in jobs if (j.scene_id, j.im_id) not in skipped]
-    out.mkdir(parents=True, exist_ok=True)
 
+    executor = _make_executor(opts, payload, models, len(todo))  # connects before writing
+    out.mkdir(parents=True, exist_ok=True)
     records: dict[tuple[int, int], dict] = {}
-    stop: dict | None = None
+    stopping = False
     bar = tqdm(total=len(todo), desc="estimate", unit="frame", disable=not opts.progress)
     try:
-        if opts.workers == 1 or len(todo) <= 1:
-            _init_process({**payload, "models": models})
-            for j in todo:
-                rec = process_frame(j)
-                records[(j.scene_id, j.im_id)] = rec
-                bar.update(1)
-                if rec["status"] == "failed" and not opts.keep_going:
-                    stop = rec
-                    break
-        else:
-            import multiprocessing as mp
-            from concurrent.futures import ProcessPoolExecutor, as_completed
-
-            ex = ProcessPoolExecutor(max_workers=min(opts.workers, len(todo)),
-                                     mp_context=mp.get_context("spawn"),
-                                     initializer=_init_process, initargs=(payload,))  # fmt: skip
-            try:
-                futs = {ex.submit(process_frame, j): j for j in todo}
-                for fut in as_completed(futs):
-                    j = futs[fut]
-                    rec = fut.result()
-                    records[(j.scene_id, j.im_id)] = rec
-                    bar.update(1)
-                    if rec["status"] == "failed" and not opts.keep_going and stop is None:
-                        stop = rec
-                        for other in futs:
-                            other.cancel()
-            finally:
-                ex.shutdown(wait=True, cancel_futures=True)
-            if stop is not None:  # frames finishing after the failure count as done
-                first = min((r for r in records.values() if r["status"] == "failed"),
-                            key=lambda r: (r["scene_id"], r["im_id"]))  # fmt: skip
-                stop = first
+        for j, rec in executor.results(todo):
+            rec = commit_frame(out, rec)  # results are written here, in this process
+            records[(j.scene_id, j.im_id)] = rec
+            bar.update(1)
+            if rec["status"] == "failed" and not opts.keep_going and not stopping:
+                stopping = True
+                executor.stop()
     finally:
         bar.close()
-        _STATE.clear()
+        executor.close()
+    stop = None
+    if stopping:  # the first failed frame in id order (frames in flight still finished)
+        stop = min((r for r in records.values() if r["status"] == "failed"),
+                   key=lambda r: (r["scene_id"], r["im_id"]))  # fmt: skip
     doc = _write_run_files(out, opts, records, skipped, len(jobs), est_cfg, frame_cfg,
                            time.perf_counter() - t_start)  # fmt: skip
     if stop is not None:
