@@ -102,8 +102,8 @@ def validate_scheduler_options(scheduler: str | None, scheduler_file, workers: i
         raise InputError("give --scheduler or --scheduler-file, not both", field="--scheduler")
     name = "--scheduler" if scheduler is not None else "--scheduler-file"
     if workers > 1:
-        raise InputError(f"--workers {workers} is the local process pool; with {name} the "
-                         "cluster's workers run the frames (leave --workers at 1)",
+        raise InputError(f"the local process pool (--workers {workers}) cannot be combined "
+                         f"with {name}: the cluster's workers run the frames",
                          field="--workers")  # fmt: skip
     if scheduler is not None and not str(scheduler).strip():
         raise InputError("empty scheduler address (expected tcp://HOST:PORT)", field=name)
@@ -152,7 +152,7 @@ def _quiet_dask_logs():
 
 
 def connect(scheduler: str | None = None, scheduler_file=None, *,
-            timeout: float = CONNECT_TIMEOUT_S, worker_wait: float = WORKER_WAIT_S):  # fmt: skip
+            timeout: float | None = None, worker_wait: float | None = None):  # fmt: skip
     """A ``distributed.Client`` of a running scheduler that has at least one worker.
 
     Parameters
@@ -162,9 +162,9 @@ def connect(scheduler: str | None = None, scheduler_file=None, *,
     scheduler_file
         The JSON file ``dask scheduler --scheduler-file FILE`` writes (its ``address``).
     timeout
-        Seconds to wait for the scheduler.
+        Seconds to wait for the scheduler (default :data:`CONNECT_TIMEOUT_S`).
     worker_wait
-        Seconds to wait for the first worker.
+        Seconds to wait for the first worker (default :data:`WORKER_WAIT_S`).
 
     Raises
     ------
@@ -173,6 +173,8 @@ def connect(scheduler: str | None = None, scheduler_file=None, *,
     """
     from distributed import Client
 
+    timeout = CONNECT_TIMEOUT_S if timeout is None else timeout
+    worker_wait = WORKER_WAIT_S if worker_wait is None else worker_wait
     addr = scheduler_address(scheduler, scheduler_file)
     name = "--scheduler" if scheduler is not None else "--scheduler-file"
     with _quiet_dask_logs():
@@ -180,8 +182,9 @@ def connect(scheduler: str | None = None, scheduler_file=None, *,
             client = Client(addr, timeout=timeout, set_as_default=False)
         except (OSError, TimeoutError, ValueError, TypeError) as exc:
             why = str(exc).splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise InputError(f"cannot reach the Dask scheduler at {addr} within {timeout:g} s "
-                             f"({why})", field=name) from None  # fmt: skip
+            why = "" if "timed out" in why.lower() else f" ({why})"
+            raise InputError(f"cannot reach the Dask scheduler at {addr} within {timeout:g} s"
+                             f"{why}", field=name) from None  # fmt: skip
     try:
         client.wait_for_workers(1, timeout=worker_wait)
     except (TimeoutError, OSError):
@@ -221,11 +224,11 @@ class DaskExecutor:
     scheduler, scheduler_file
         Where the scheduler is (one of them).
     timeout
-        Seconds to wait for the scheduler.
+        Seconds to wait for the scheduler (default :data:`CONNECT_TIMEOUT_S`).
     """
 
     def __init__(self, payload: dict, *, scheduler: str | None = None, scheduler_file=None,
-                 timeout: float = CONNECT_TIMEOUT_S):  # fmt: skip
+                 timeout: float | None = None):  # fmt: skip
         model_paths = [_absolute(p) for p in payload["model_paths"]]
         single = payload.get("single")
         if single is not None:
