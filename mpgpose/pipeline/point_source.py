@@ -1,0 +1,62 @@
+"""Point-only feature source: the SIFT matches as bare 3-D points (orientation unknown).
+
+A point-only feature is a 3-D point matched to a model point with no usable orientation: e.g. a
+SIFT match whose local depth gives no normal and whose angle is unreliable, or the output of
+the user's own detector (for that, call :func:`mpgpose.sensors.point.point_mixtures` with
+``(P, Σ_P, p_obj)`` arrays directly). This source uses the SIFT detection and matching of
+:mod:`mpgpose.pipeline.sift_source` (its helpers, not a copy) and keeps of each match only the
+3-D point and its covariance; each becomes a covering mixture over SO(3)
+(:func:`mpgpose.sensors.point.point_mixtures`, ``point_rotations`` components) with a uniform
+component of weight ``p_wrong``. A match with several symmetric copies of its taught feature
+(the can's repeated label) gets one covering per copy, sharing the weight.
+
+``rank`` is the SIFT ratio-test value; matches: kind
+:data:`~mpgpose.pipeline.feature_set.KIND_POINT`. Selecting ``features: [sift, points]`` uses
+every match twice (as a keypoint and as a point): the evidence is then counted twice.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..mpg.mixture import Box
+from ..perception.matching import match_sift
+from ..sensors.point import point_mixtures
+from . import sift_source
+from .config import EstimateConfig
+from .feature_set import KIND_POINT, FeatureSet
+from .types import Frame
+
+# the frame's work is the SIFT source's: keypoint detection
+prepare = sift_source.prepare
+
+
+def features(
+    frame: Frame, model, cfg: EstimateConfig, kps: sift_source.FrameKeypoints,
+    region: np.ndarray | None,
+) -> FeatureSet:  # fmt: skip
+    """Point-only object-pose mixtures of the SIFT matches of ``model`` (module docstring)."""
+    sel = sift_source.in_region(kps.xy, region)
+    feats = model.features
+    if not len(sel) or not len(feats):
+        return FeatureSet.empty()
+    mt = match_sift(kps.desc[sel], feats.descriptors, feats.positions, ratio=cfg.match_ratio,
+                    taught_groups=feats.sym_group)  # fmt: skip
+    q_idx = sel[mt.query]
+    meas, keep = sift_source.measure_keypoints(frame, kps.xy[q_idx], kps.angle[q_idx], cfg)
+    taught, ratio = mt.train[keep], mt.ratio[keep]
+    order = np.argsort(ratio, kind="stable")[: cfg.max_features]
+    if not len(order):
+        return FeatureSet.empty()
+    P, cov_P, uv = meas["P"][order], meas["cov_P"][order], meas["uv"][order]
+    taught, ratio = taught[order], ratio[order]
+    box = Box(np.asarray(cfg.box_min, float), np.asarray(cfg.box_max, float))
+    hyp_f, hyp_t = sift_source.group_members(feats.sym_group, taught)
+    mixtures = point_mixtures(
+        P, cfg.covariance_inflation * cov_P, feats.positions[hyp_t], p_wrong=cfg.p_wrong,
+        box=box, n_rotations=cfg.point_rotations, hyp_feature=hyp_f,
+    )  # fmt: skip
+    n = len(order)
+    matches = {"uv": uv, "p_obj": feats.positions[taught], "p_cam": P,
+               "kind": np.full(n, KIND_POINT)}  # fmt: skip
+    return FeatureSet(mixtures, [f"point:{int(j)}" for j in taught], ratio, matches)
