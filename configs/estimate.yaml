@@ -25,6 +25,9 @@ pixel_sd_px: 1.0            # keypoint localization sd (px): lateral part of the
 angle_sd_deg: 12.0          # rotation about the normal: sd of the keypoint orientation
 normal_window_px: 6         # plane fit for the surface normal: (2r+1)^2 depth window
 normal_sd_min_deg: 4.0      # floor of the normal tilt sd
+normal_fit_iterations: 2    # plane fit (in inverse depth, exact for a plane): Huber re-weightings
+normal_sd_margin: 2.0       # normal tilt sd = this x the fit's propagated sd (correlated depth
+                            # errors and curvature inside the window)
 normal_max_tilt_deg: 80.0   # fitted normals tilted more than this from the view ray are not trusted
 cone_prior_deg: 20.0        # no usable plane fit: normal faces the camera, tilt sd = this (seed's cone)
 p_wrong: 0.25               # weight of each feature's uniform component (chance the match is wrong)

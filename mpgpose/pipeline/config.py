@@ -32,6 +32,8 @@ class EstimateConfig:
     angle_sd_deg: float = 12.0
     normal_window_px: int = 6
     normal_sd_min_deg: float = 4.0
+    normal_fit_iterations: int = 2
+    normal_sd_margin: float = 2.0
     normal_max_tilt_deg: float = 80.0
     cone_prior_deg: float = 20.0
     p_wrong: float = 0.25

@@ -65,6 +65,68 @@ def _patches(img: np.ndarray, uv: np.ndarray, r: int) -> tuple[np.ndarray, np.nd
     return img[v, u], np.stack([u, v], axis=-1).astype(float)
 
 
+def plane_normals(
+    depth: np.ndarray, depth_sd: np.ndarray, K: np.ndarray, uv: np.ndarray, z: np.ndarray,
+    gate: np.ndarray, r: int, iterations: int = 2,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Surface normals at pixels ``uv (n,2)`` from a plane fit of the local inverse depth.
+
+    A plane ``n·X = h`` seen by camera ``K`` has inverse depth affine in the pixel coordinates,
+    ``1/z = w·(u, v, 1)`` with ``w = K⁻ᵀ n / h``; so the fit is linear and exact for a plane,
+    and ``n ∝ Kᵀ w``. Inverse depth is (up to ``f B``) disparity, in which stereo errors are
+    homogeneous; for RGB-D it is as good as a fit in depth. Weighted least squares over the
+    ``(2r+1)²`` window (weights ``1/sd(1/z)² = z⁴/sd_z²``; pixels farther than ``gate (n,)``
+    from the keypoint depth ``z (n,)`` are left out), then ``iterations`` Huber re-weightings
+    (threshold 2.5 robust sd), which stops a few outlying pixels (a speckle, a neighbouring
+    surface) from tilting the plane.
+
+    Returns ``normal (n,3)`` (unit, sign not fixed), the tilt sd (rad) propagated from the
+    fit covariance (scaled by the robust residual level when that exceeds the claimed depth
+    noise; NaN where the fit is degenerate) and the fraction of window pixels used.
+    """
+    zp, pix = _patches(depth, uv, r)
+    sdp, _ = _patches(depth_sd, uv, r)
+    ok = np.isfinite(zp) & np.isfinite(sdp) & (sdp > 0) & (np.abs(zp - z[:, None]) < gate[:, None])
+    zs = np.where(ok, zp, 1.0)
+    y = np.where(ok, 1.0 / zs, 0.0)  # inverse depth (1/m)
+    sy = np.where(ok, sdp, 1.0) / zs**2  # its sd
+    A = np.stack([pix[..., 0] - uv[:, None, 0], pix[..., 1] - uv[:, None, 1],
+                  np.ones(zp.shape)], axis=-1)  # fmt: skip
+    w0 = np.where(ok, 1.0 / sy**2, 0.0)
+    w = w0
+    eye = 1e-9 * np.eye(3)
+    for it in range(iterations + 1):
+        M = np.einsum("npi,np,npj->nij", A, w, A)
+        scale = np.trace(M, axis1=1, axis2=2)[:, None, None] + 1e-300
+        theta = np.linalg.solve(M + eye * scale, np.einsum("npi,np->ni", A, w * y)[..., None])
+        zr = (y - np.einsum("npi,ni->np", A, theta[..., 0])) / sy  # normalized residuals
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            s = 1.4826 * np.nanmedian(np.where(ok, np.abs(zr), np.nan), axis=1)
+        s = np.maximum(np.nan_to_num(s, nan=1.0), 1.0)  # residual level, >= the claimed noise
+        if it < iterations:
+            c = 2.5 * s[:, None]
+            w = w0 * np.minimum(1.0, c / np.maximum(np.abs(zr), 1e-12))
+    theta = theta[..., 0]
+    with np.errstate(all="ignore"):
+        cov = np.linalg.inv(M + eye * scale) * (s**2)[:, None, None]
+    # back to absolute pixels: 1/z = a u + b v + (c - a u0 - b v0); g = Kᵀ w ∝ n
+    T = np.broadcast_to(np.eye(3), (len(uv), 3, 3)).copy()
+    T[:, 2, 0], T[:, 2, 1] = -uv[:, 0], -uv[:, 1]
+    J = np.einsum("ji,njk->nik", K, T)  # dg/dtheta = Kᵀ T
+    g = np.einsum("nij,nj->ni", J, theta)
+    gn = np.linalg.norm(g, axis=1)
+    with np.errstate(all="ignore"):
+        normal = g / gn[:, None]
+        Jn = (np.eye(3)[None] - normal[:, :, None] * normal[:, None, :]) @ J / gn[:, None, None]
+        Cn = Jn @ cov @ np.transpose(Jn, (0, 2, 1))
+        sd = np.arctan(np.sqrt(np.maximum(np.trace(Cn, axis1=1, axis2=2) / 2.0, 0.0)))
+    bad = ~(np.isfinite(normal).all(axis=1) & np.isfinite(sd))
+    normal[bad] = 0.0
+    sd[bad] = np.nan
+    return normal, sd, ok.mean(axis=1)
+
+
 def measure_keypoints(frame: Frame, uv: np.ndarray, angle: np.ndarray, cfg: EstimateConfig):
     """3-D points, covariances, normals and directions of keypoints (camera frame).
 
@@ -92,30 +154,18 @@ def measure_keypoints(frame: Frame, uv: np.ndarray, angle: np.ndarray, cfg: Esti
     cov_P = sd_z[:, None, None] ** 2 * ray[:, :, None] * ray[:, None, :] + ps2 * (
         du[:, :, None] * du[:, None, :] + dv[:, :, None] * dv[:, None, :]
     )
-    # Normal: plane fit (PCA) of the local depth; fall back on the visibility-cone prior.
-    zn, pix = _patches(frame.depth, uv, cfg.normal_window_px)
-    n_pts = zn.shape[1]
-    pts = back_project(K, pix.reshape(-1, 2), zn.reshape(-1)).reshape(len(uv), n_pts, 3)
-    ok_pt = np.isfinite(pts).all(axis=2) & (
-        np.abs(zn - z[:, None]) < 3 * np.maximum(cfg.max_depth_spread_m, 4 * sd_z)[:, None]
-    )
-    cnt = ok_pt.sum(axis=1)
-    w = ok_pt[:, :, None].astype(float)
-    pts0 = np.where(ok_pt[:, :, None], pts, 0.0)
-    centroid = (pts0 * w).sum(axis=1) / np.maximum(cnt, 1)[:, None]
-    d = (pts0 - centroid[:, None]) * w
-    C = np.einsum("npi,npj->nij", d, d) / np.maximum(cnt, 1)[:, None, None]
-    lam, U = np.linalg.eigh(C + 1e-18 * np.eye(3))
-    normal = U[:, :, 0]
+    # Normal: plane fit of the local inverse depth (:func:`plane_normals`); fall back on the
+    # visibility-cone prior where no plane fits.
+    gate = 3 * np.maximum(cfg.max_depth_spread_m, 4 * sd_z)
+    normal, fit_sd, frac = plane_normals(
+        frame.depth, frame.depth_sd, K, uv, z, gate, cfg.normal_window_px,
+        cfg.normal_fit_iterations,
+    )  # fmt: skip
     normal = np.where((np.sum(normal * P, axis=1) > 0)[:, None], -normal, normal)  # face camera
-    extent = np.sqrt(np.maximum(lam[:, 1], 1e-18))
-    resid = np.sqrt(np.maximum(lam[:, 0], 0.0))
-    # Tilt uncertainty of a least-squares plane: point scatter over (extent · sqrt(n)), with a
-    # factor 2 of margin for correlated depth errors and curvature inside the window.
-    fit_sd = 2.0 * np.arctan2(np.maximum(resid, sd_z), extent * np.sqrt(np.maximum(cnt, 1)))
+    fit_sd = cfg.normal_sd_margin * fit_sd
     view = -P / np.linalg.norm(P, axis=1, keepdims=True)
     tilt = np.arccos(np.clip(np.sum(normal * view, axis=1), -1, 1))
-    fitted = (cnt >= 0.5 * n_pts) & (tilt < np.deg2rad(cfg.normal_max_tilt_deg))
+    fitted = (frac >= 0.5) & np.isfinite(fit_sd) & (tilt < np.deg2rad(cfg.normal_max_tilt_deg))
     normal = np.where(fitted[:, None], normal, view)
     normal_sd = np.where(
         fitted,
