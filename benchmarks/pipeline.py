@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import time
@@ -32,15 +33,20 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--work", type=Path, default=ROOT / "out" / "bench_pipeline")
     ap.add_argument("--seed", type=int, default=101)
+    ap.add_argument("--config", type=Path, default=ROOT / "configs/estimate.yaml",
+                    help="estimate config (e.g. one with outlier_fraction: 0.3)")  # fmt: skip
+    ap.add_argument("--name", default="est", help="output folder name under --work")
     args = ap.parse_args()
-    scene, out = args.work / "scene", args.work / "est"
+    scene, out = args.work / "scene", args.work / args.name
+    if out.exists():  # a fresh run every time (estimate would resume and skip frames)
+        shutil.rmtree(out)
     if not (scene / "scene_gt.json").exists():
         t0 = time.perf_counter()
         cli("synth", scene, "--config", ROOT / "configs/synth_samples.yaml", "--obj-id", 1,
             "--frames", args.frames, "--seed", args.seed, "--no-progress")  # fmt: skip
         print(f"synth: {time.perf_counter() - t0:.1f} s for {args.frames} frames")
     cli("estimate", scene, "--model", ROOT / "models/taught/obj_000001", "--out", out,
-        "--no-progress")  # fmt: skip
+        "--config", args.config, "--no-progress")  # fmt: skip
     cli("evaluate", out, "--dataset", scene, "--models", ROOT / "models", "--seed", 0, "-q")
     summary = json.loads((out / "evaluation.json").read_text())["summary"]
     keys = ["n_gt", "rot_err_deg_median", "trans_err_mm_median", "recall_mssd_0.1d",

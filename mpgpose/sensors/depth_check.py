@@ -1,0 +1,118 @@
+"""Depth consistency of pose hypotheses: does the measured depth image agree with the object there?
+
+A pose hypothesis ``T_cam_obj`` predicts where the object's surface is. Sample points ``s_j``
+of the model surface (object frame) with their outward normals; under the hypothesis, a point
+is *predicted visible* when it faces the camera (``n·(-p) > 0``, a convex approximation of
+self-occlusion) and projects inside the image. For each such point the measured depth ``d`` at
+its pixel, against its predicted depth ``z``, falls in one of three classes:
+
+* consistent, ``|d - z| <= τ``: the surface is where the hypothesis says;
+* occluded, ``d < z - τ``: something is in front (allowed: occlusion is common);
+* violation, ``d > z + τ``: the camera sees *through* the place where the object should be —
+  free space the hypothesis forbids.
+
+A wrong match puts the object where the depth shows background or another object's surface
+far behind it: many violations. :func:`depth_log_factor` turns the violation fraction ``v``
+into a tempered log likelihood ratio ``-β n_eff v`` (``n_eff``: effective number of independent
+depth observations, far fewer than the pixels since neighbouring pixels' errors are
+correlated); forward reasoning adds it to each hypothesis' log weight before fusion.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..geometry import quat_to_matrix
+from ..geometry.chart import from_chart
+
+
+def surface_samples(
+    vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Area-weighted random points on a triangle mesh and their face normals.
+
+    Parameters
+    ----------
+    vertices : (V,3)
+    faces : (F,3) int
+    n : int
+        Number of samples.
+    rng
+        Seeded generator (the samples must be reproducible).
+
+    Returns
+    -------
+    points (n,3), normals (n,3) unit, object frame
+    """
+    tri = vertices[faces]
+    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cr, axis=1)
+    f = rng.choice(len(faces), size=n, p=area / area.sum())
+    a, b = rng.random(n), rng.random(n)
+    flip = a + b > 1
+    a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
+    t = tri[f]
+    pts = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
+    nrm = cr[f] / np.maximum(np.linalg.norm(cr[f], axis=1, keepdims=True), 1e-300)
+    return pts, nrm
+
+
+def component_poses(tangent: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation matrices ``(K,3,3)`` and translations ``(K,3)`` of component means."""
+    q = from_chart(tangent, mean[:, :3])
+    return quat_to_matrix(q), mean[:, 3:]
+
+
+def violation_fraction(
+    R: np.ndarray,
+    t: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    K: np.ndarray,
+    depth: np.ndarray,
+    tol: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fraction of predicted-visible surface points whose measured depth lies behind them.
+
+    Parameters
+    ----------
+    R : (H,3,3), t : (H,3)
+        Hypotheses ``T_cam_obj``.
+    points, normals : (S,3)
+        Model surface samples (object frame).
+    K : (3,3)
+        Camera intrinsics.
+    depth : (h,w)
+        Measured depth (m), NaN where missing.
+    tol : float
+        Consistency tolerance ``τ`` (m).
+
+    Returns
+    -------
+    violation : (H,) float
+        Violations over the predicted-visible points with a measured depth (0 when none).
+    n_observed : (H,) int
+        How many predicted-visible points had a measured depth.
+    """
+    h, w = depth.shape
+    p = np.einsum("hij,sj->hsi", R, points) + t[:, None, :]  # (H,S,3)
+    n = np.einsum("hij,sj->hsi", R, normals)
+    z = p[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = K[0, 0] * p[..., 0] / z + K[0, 2]
+        v = K[1, 1] * p[..., 1] / z + K[1, 2]
+    facing = np.sum(n * p, axis=2) < 0
+    inside = (z > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    vis = facing & inside
+    ui = np.clip(np.rint(np.where(vis, u, 0)).astype(int), 0, w - 1)
+    vi = np.clip(np.rint(np.where(vis, v, 0)).astype(int), 0, h - 1)
+    d = depth[vi, ui]
+    obs = vis & np.isfinite(d)
+    viol = obs & (d > z + tol)
+    n_obs = obs.sum(axis=1)
+    return viol.sum(axis=1) / np.maximum(n_obs, 1), n_obs
+
+
+def depth_log_factor(violation: np.ndarray, n_eff: float, beta: float = 1.0) -> np.ndarray:
+    """Tempered log likelihood ratio ``-β n_eff v`` of hypotheses with violation fraction ``v``."""
+    return -beta * n_eff * np.asarray(violation, float)
