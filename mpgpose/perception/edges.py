@@ -226,13 +226,12 @@ def lift_segments(
         pts = _rays(K, uv) * z[..., None]
         ok = np.isfinite(z)
         c, nrm, rms, cnt, ext = _plane_fit(pts, ok)
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # strips without depth: NaN
             r = np.abs(np.einsum("nmi,ni->nm", pts - c[:, None], nrm))
             sdz = np.nanmedian(np.where(ok, _sample(depth_sd, uv), np.nan), axis=1)
-        sdz = np.where(np.isfinite(sdz), sdz, 0.002)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
             med = np.nanmedian(np.where(ok, r, np.nan), axis=1)
+        sdz = np.where(np.isfinite(sdz), sdz, 0.002)
         thr = np.maximum(3 * 1.4826 * np.nan_to_num(med, nan=0.0), 3 * sdz)
         ok2 = ok & (np.nan_to_num(r, nan=np.inf) < thr[:, None])
         c, nrm, rms, cnt, ext = _plane_fit(pts, ok2)

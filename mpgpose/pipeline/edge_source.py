@@ -97,7 +97,7 @@ def features(
     mixtures = edge_pose_mixtures(
         s.mid, infl * s.cov_mid, s.direction, s.dir_sd, ref, axis_sd, length, hyp,
         np.full(n, cfg.edge_p_wrong), box, side_cam=side,
-        along_sd_min_m=cfg.edge_along_sd_min_m, split_tolerance=cfg.split_tolerance,
+        along_sd_min_m=cfg.edge_along_sd_min_m, split_tolerance=cfg.edge_split_tolerance,
     )  # fmt: skip
     keep = np.array([len(m) > 0 for m in mixtures], bool)  # no compatible model edge: no feature
     idx = np.nonzero(keep)[0]

@@ -19,7 +19,12 @@ demands. A Gaussian in ``(x, t)`` cannot follow the arc that ``R p`` sweeps with
 about 90 (sd 4.5 nats of the log density over random rotations, ``s = 0.27``, ``|p| = 76 mm``).
 An extra isotropic translation sd ``κ s² |p|`` (``κ = 1.5`` by default: 8 mm at 76 mm) absorbs
 that; the log density at the true pose then varies with sd 0.4 nats, about 1.6 nats below the
-exact model's (the mixture is a little wider, never narrower, than the truth).
+exact model's (the mixture is a little wider, never narrower, than the truth). The price of
+60 wide components: at a fixed rotation the density tells translations apart only at a few
+centimetres (for ``|p| = 76 mm`` it falls by a median 2.4 nats 3 cm off ``P − R p``, 6.4 at
+5 cm, 14 at 10 cm), because each component extrapolates the arc linearly. Finer coverings
+(``n_rotations`` of a few hundred, super-Fibonacci) sharpen this at a proportional cost in
+fusion.
 
 The flatness of the covering (measured by the tests, seeded): with the default ``K = 60`` and
 ``s`` from :func:`covering_sd` the rotation marginal varies by about 1.5 % (coefficient of
