@@ -41,6 +41,35 @@ split_tolerance: 1.0e+9     # composition with the taught transform: no splittin
 box_min: [-1.5, -1.5, 0.1]  # translation box of the uniform components (camera frame)
 box_max: [1.5, 1.5, 3.0]
 
+# ---------------------------------------------------------------- edge features ("edges")
+# 2-D LSD segments lifted to 3-D with the depth beside them (mpgpose/perception/edges.py), kept
+# only on real 3-D edges (a crease between two measured faces, or a silhouette against a farther
+# surface); each matched to every model edge it may be, both senses -> a mixture (docs/estimate.md).
+edge_min_length_px: 20.0        # shortest LSD segment used (px)
+edge_min_length_m: 0.015        # shortest 3-D segment used (m)
+edge_offset_px: [3, 8]          # depth strips beside the segment: first and last offset (px)
+edge_min_crease_deg: 20.0       # both sides at one depth: a crease only if their normals differ this much
+edge_depth_jump_m: 0.01         # sides whose depths at the edge differ more (and > 4 sigma_z): silhouette
+edge_plane_rms_m: 0.003         # largest plane-fit rms of a side (beyond 2 sigma_z) that supports an edge
+edge_use_normals: true          # rotation about the edge axis from the measured face normals; false:
+                                # centred on the direction to the camera with sd edge_axis_sd_deg
+edge_axis_sd_deg: 45.0          # sd of the rotation about the edge axis without normals
+edge_axis_sd_min_deg: 8.0       # floor of that sd when measured from the normals
+edge_dir_sd_min_deg: 1.5        # floor of the tilt sd of the 3-D direction
+edge_along_sd_min_m: 0.003      # floor of the sd along the edge (the rest: (L_model - L_visible)/sqrt(12))
+edge_length_tolerance: 0.15     # a visible length l fits model edges with l <= L (1 + this) + 5 mm
+edge_p_wrong: 0.5               # uniform weight of each edge feature (clutter makes many edges wrong)
+edge_rank_base: 0.6             # fusion rank: base + (1 - base)(1 - l / longest model edge), in [0, 1]
+edge_max_features: 20           # use at most this many edges per object (longest first)
+edge_split_tolerance: 1.0       # composition with the edge-to-object transform: split components whose
+                                # rotation spread x lever arm bends the translation this much (a 45 deg
+                                # sd about the axis needs it; the ~8 deg from normals rarely splits)
+
+# ---------------------------------------------------------------- point-only features ("points")
+# The SIFT matches as bare 3-D points, orientation unknown: a covering of SO(3) (sensors/point.py).
+point_rotations: 60             # components per point: 60 = the icosahedral group (most uniform),
+                                # other counts use a super-Fibonacci spiral
+
 # ---------------------------------------------------------------- forward reasoning
 max_features: 60            # fuse at most this many matches (most distinctive = lowest ratio first)
 min_features: 8             # never stop before this many

@@ -41,6 +41,25 @@ class EstimateConfig:
     split_tolerance: float = 1e9  # no splitting: see configs/estimate.yaml
     box_min: list = field(default_factory=lambda: [-1.5, -1.5, 0.1])
     box_max: list = field(default_factory=lambda: [1.5, 1.5, 3.0])
+    # edge features (pipeline/edge_source.py; used when "edges" is in `features`)
+    edge_min_length_px: float = 20.0
+    edge_min_length_m: float = 0.015
+    edge_offset_px: list = field(default_factory=lambda: [3, 8])
+    edge_min_crease_deg: float = 20.0
+    edge_depth_jump_m: float = 0.01
+    edge_plane_rms_m: float = 0.003
+    edge_use_normals: bool = True
+    edge_axis_sd_deg: float = 45.0
+    edge_axis_sd_min_deg: float = 8.0
+    edge_dir_sd_min_deg: float = 1.5
+    edge_along_sd_min_m: float = 0.003
+    edge_length_tolerance: float = 0.15
+    edge_p_wrong: float = 0.5
+    edge_rank_base: float = 0.6
+    edge_max_features: int = 20
+    edge_split_tolerance: float = 1.0
+    # point-only features (pipeline/point_source.py; used when "points" is in `features`)
+    point_rotations: int = 60
     # forward reasoning
     max_features: int = 60
     min_features: int = 8

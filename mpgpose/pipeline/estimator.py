@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import InputError
 from ..mpg.fusion import fuse
 from ..mpg.mixture import MPG, Box
-from . import sift_source
+from . import edge_source, point_source, sift_source
 from .config import EstimateConfig
 from .feature_set import FeatureSet, combine
 from .types import Frame, ObjectEstimate
@@ -29,7 +29,7 @@ __all__ = ["FEATURE_SOURCES", "EstimateConfig", "estimate_frame", "estimate_obje
            "forward_reasoning", "mixture_spread"]  # fmt: skip
 
 # name in the config's ``features`` list -> module with prepare() and features()
-FEATURE_SOURCES = {"sift": sift_source}
+FEATURE_SOURCES = {"sift": sift_source, "edges": edge_source, "points": point_source}
 
 
 def mixture_spread(m: MPG) -> tuple[int, float, float, float]:
