@@ -16,6 +16,8 @@ features: [sift]            # sources fused for every object (merged, most disti
 # ---------------------------------------------------------------- SIFT and matching
 sift_contrast_threshold: 0.04   # OpenCV SIFT contrast threshold
 match_ratio: 0.7                # Lowe ratio (RootSIFT); symmetric copies are not rivals
+outlier_fraction: 0.0           # experiments only: replace this fraction of each frame's matches
+                                # by surely wrong ones (seeded by scene_id, im_id); 0 = off
 
 # ---------------------------------------------------------------- keypoint sensor model
 depth_window_px: 2          # depth at a keypoint: median of a (2r+1)^2 window
@@ -40,6 +42,36 @@ split_tolerance: 1.0e+9     # composition with the taught transform: no splittin
                             # near it, and splitting multiplies components without a gain here.
 box_min: [-1.5, -1.5, 0.1]  # translation box of the uniform components (camera frame)
 box_max: [1.5, 1.5, 3.0]
+
+# ---------------------------------------------------------------- depth check of hypotheses
+# Before fusion, every pose hypothesis of every feature is checked against the depth image
+# (mpgpose/sensors/depth_check.py): model surface points predicted visible whose measured depth
+# lies more than depth_check_tol_m BEHIND them are violations (the camera sees through the
+# object). The hypothesis' log weight gets -depth_check_n_eff * (violation fraction).
+depth_check: true
+depth_check_samples: 400        # model surface samples (fixed seed: reproducible)
+depth_check_tol_m: 0.015        # consistency tolerance (m); hypotheses are a few degrees off
+depth_check_n_eff: 10.0         # effective independent depth observations per hypothesis
+
+# After fusion, the dominant mode is checked the same way (its pose is sharp by then). If more
+# than verify_max_violation of the object's predicted-visible surface lies in front of the
+# measured depth, the mode is rejected: the features that supported it are set aside and
+# reasoning runs again on the others (at most verify_attempts times). Every component of the
+# final posterior then gets -verify_n_eff * (violation fraction) on its log weight, against the
+# uniform component (a posterior whose modes all contradict the depth says "unknown").
+verify_max_violation: 0.15
+verify_attempts: 2
+verify_n_eff: 100.0
+
+# ---------------------------------------------------------------- shared errors
+# Errors common to all features of a frame (taught-position errors, keypoint-localization and
+# depth biases) do not average out as features are fused. Their covariance,
+# diag(tan^2(rot/2) I3, trans^2 I3), is added to every component of the final posterior.
+# Measured on 100 generated frames: the fused translation was overconfident (err/sd rms
+# 1.1-1.4 per axis) while single features were over-dispersed; 0.2 deg / 0.4 mm brings the
+# coverage of the 90 % region among correct frames from 0.65 to ~0.98 (docs/estimate.md).
+shared_error_rot_deg: 0.2
+shared_error_trans_m: 0.0004
 
 # ---------------------------------------------------------------- edge features ("edges")
 # 2-D LSD segments lifted to 3-D with the depth beside them (mpgpose/perception/edges.py), kept
@@ -70,7 +102,6 @@ edge_split_tolerance: 1.0       # composition with the edge-to-object transform:
 point_rotations: 60             # components per point: 60 = the icosahedral group (most uniform),
                                 # other counts use a super-Fibonacci spiral
 
-# ---------------------------------------------------------------- forward reasoning
 max_features: 60            # fuse at most this many matches (most distinctive = lowest ratio first)
 min_features: 8             # never stop before this many
 stop_mode_weight: 0.9       # stop when the dominant component holds this much weight ...

@@ -25,6 +25,8 @@ class EstimateConfig:
     # SIFT and matching
     sift_contrast_threshold: float = 0.04
     match_ratio: float = 0.7
+    # robustness experiments: replace this fraction of each frame's SIFT matches by wrong ones
+    outlier_fraction: float = 0.0
     # keypoint sensor model
     depth_window_px: int = 2
     max_depth_spread_m: float = 0.01
@@ -41,6 +43,18 @@ class EstimateConfig:
     split_tolerance: float = 1e9  # no splitting: see configs/estimate.yaml
     box_min: list = field(default_factory=lambda: [-1.5, -1.5, 0.1])
     box_max: list = field(default_factory=lambda: [1.5, 1.5, 3.0])
+    # depth check of each feature's hypotheses before fusion (sensors/depth_check.py)
+    depth_check: bool = True
+    depth_check_samples: int = 400
+    depth_check_tol_m: float = 0.015
+    depth_check_n_eff: float = 10.0
+    # verification of the fused mode against the depth; retries without its supporters
+    verify_max_violation: float = 0.15
+    verify_attempts: int = 2
+    verify_n_eff: float = 100.0
+    # errors that all features of a frame share (do not average out): added to the posterior
+    shared_error_rot_deg: float = 0.2
+    shared_error_trans_m: float = 0.0004
     # edge features (pipeline/edge_source.py; used when "edges" is in `features`)
     edge_min_length_px: float = 20.0
     edge_min_length_m: float = 0.015

@@ -18,8 +18,15 @@ import time
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.chart import from_chart
 from ..mpg.fusion import fuse
-from ..mpg.mixture import MPG, Box
+from ..mpg.mixture import LOG_PI2, MPG, Box
+from ..sensors.depth_check import (
+    component_poses,
+    depth_log_factor,
+    surface_samples,
+    violation_fraction,
+)
 from . import edge_source, point_source, sift_source
 from .config import EstimateConfig
 from .feature_set import FeatureSet, combine
@@ -75,6 +82,111 @@ def forward_reasoning(features: list[MPG], cfg: EstimateConfig, labels=None) -> 
     return post, trace
 
 
+class DepthCheck:
+    """Depth consistency of pose hypotheses of one object in one frame.
+
+    Holds the model's surface samples (fixed seed: the same for every frame and run) and the
+    frame's depth; see :mod:`mpgpose.sensors.depth_check`.
+    """
+
+    def __init__(self, frame: Frame, model, cfg: EstimateConfig):
+        rng = np.random.default_rng(12345)
+        self.points, self.normals = surface_samples(
+            model.mesh.vertices, model.mesh.faces, cfg.depth_check_samples, rng
+        )
+        self.K, self.depth, self.tol = frame.K, frame.depth, cfg.depth_check_tol_m
+
+    def violations(self, tangent: np.ndarray, mean: np.ndarray) -> np.ndarray:
+        """Violation fraction ``(K,)`` of components with these tangents/means."""
+        R, t = component_poses(tangent, mean)
+        return violation_fraction(R, t, self.points, self.normals, self.K, self.depth,
+                                  self.tol)[0]  # fmt: skip
+
+
+def reweighted(m: MPG, dlog: np.ndarray) -> MPG:
+    """``m`` with ``dlog (K,)`` added to its component log weights (uniform kept), renormalized."""
+    lw = m.log_weight + dlog
+    total = np.logaddexp(np.logaddexp.reduce(lw) if len(lw) else -np.inf, m.uniform_log_weight)
+    return MPG(m.tangent, m.mean, m.cov, lw - total, m.uniform_log_weight - total, m.box,
+               dict(m.meta))  # fmt: skip
+
+
+def depth_checked(mixtures: list[MPG], check: DepthCheck, n_eff: float) -> list[MPG]:
+    """Feature mixtures with each hypothesis reweighted by its depth consistency.
+
+    All components of all features are checked in one batch; within each feature the component
+    weights change by ``exp(-n_eff v)`` and the feature's uniform (wrong-match) component keeps
+    its weight, so a feature whose hypotheses all contradict the depth becomes mostly "wrong".
+    """
+    sizes = np.array([len(m) for m in mixtures])
+    if sizes.sum() == 0:
+        return mixtures
+    viol = check.violations(np.concatenate([m.tangent for m in mixtures]),
+                            np.concatenate([m.mean for m in mixtures]))  # fmt: skip
+    dlog = np.split(depth_log_factor(viol, n_eff), np.cumsum(sizes)[:-1])
+    return [reweighted(m, d) for m, d in zip(mixtures, dlog, strict=True)]
+
+
+def supporters(mixtures: list[MPG], q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Indices of the features whose hypotheses explain pose ``(q, t)`` better than a wrong match.
+
+    A feature supports the pose when its component density there exceeds its uniform's.
+    """
+    sizes = np.array([len(m) for m in mixtures])
+    owner = np.repeat(np.arange(len(mixtures)), sizes)
+    allc = MPG(np.concatenate([m.tangent for m in mixtures]),
+               np.concatenate([m.mean for m in mixtures]),
+               np.concatenate([m.cov for m in mixtures]),
+               np.concatenate([m.log_weight for m in mixtures]))  # fmt: skip
+    comp = allc.component_log_pdf(q[None], t[None])[0] + allc.log_weight
+    best = np.full(len(mixtures), -np.inf)
+    np.maximum.at(best, owner, comp)
+    log_u = np.array([m.uniform_log_weight - LOG_PI2 - np.log(m.box.volume) for m in mixtures])
+    return np.nonzero(best > log_u)[0]
+
+
+def verified_reasoning(
+    mixtures: list[MPG], labels: list, check: DepthCheck | None, cfg: EstimateConfig
+) -> tuple[MPG, list, list]:
+    """Forward reasoning whose dominant mode must agree with the depth (config ``verify_*``).
+
+    Returns the posterior, the trace of the last attempt and one record per rejected mode
+    (its violation fraction and the labels of the features set aside with it).
+    """
+    active = np.arange(len(mixtures))
+    rejected: list = []
+    while True:
+        post, trace = forward_reasoning([mixtures[i] for i in active], cfg,
+                                        [labels[i] for i in active])  # fmt: skip
+        if check is None or len(post) == 0:
+            return post, trace, rejected
+        viol = check.violations(post.tangent, post.mean)
+        k = int(np.argmax(post.log_weight))
+        if viol[k] <= cfg.verify_max_violation or len(rejected) >= cfg.verify_attempts:
+            break
+        q = from_chart(post.tangent[k], post.mean[k, :3])
+        out = active[supporters([mixtures[i] for i in active], q, post.mean[k, 3:])]
+        rejected.append({"violation": float(viol[k]), "features": [labels[i] for i in out]})
+        active = np.setdiff1d(active, out)
+        if not len(out) or not len(active):
+            break
+    post = reweighted(post, depth_log_factor(viol, cfg.verify_n_eff))
+    return post, trace, rejected
+
+
+def add_shared_error(m: MPG, rot_sd_deg: float, trans_sd_m: float) -> MPG:
+    """``m`` with ``diag(tan²(σ_r/2) I₃, σ_t² I₃)`` added to every component's covariance.
+
+    Models errors common to all fused features (they do not shrink as features are added):
+    the convolution of each component with a small isotropic pose error, in its own chart.
+    """
+    if len(m) == 0 or (rot_sd_deg <= 0 and trans_sd_m <= 0):
+        return m
+    extra = np.diag([np.tan(0.5 * np.deg2rad(rot_sd_deg)) ** 2] * 3 + [trans_sd_m**2] * 3)
+    return MPG(m.tangent, m.mean, m.cov + extra, m.log_weight, m.uniform_log_weight, m.box,
+               dict(m.meta))  # fmt: skip
+
+
 def _sources(cfg: EstimateConfig) -> dict:
     unknown = [n for n in cfg.features if n not in FEATURE_SOURCES]
     if unknown:
@@ -106,20 +218,24 @@ def estimate_object(
         [src.features(frame, model, cfg, shared[n], region) for n, src in _sources(cfg).items()]
     )
     fs.matches["K"] = frame.K
+    check = DepthCheck(frame, model, cfg) if cfg.depth_check and len(fs) else None
+    if check is not None:
+        fs.mixtures = depth_checked(fs.mixtures, check, cfg.depth_check_n_eff)
     t1 = time.perf_counter()
     # the frame's shared work (e.g. SIFT detection) is charged to the first object only
     shared_s = sum(getattr(s, "seconds", 0.0) for s in shared.values()) if charge_shared else 0.0
     features_s = shared_s + (t1 - t0)
     box = Box(np.asarray(cfg.box_min, float), np.asarray(cfg.box_max, float))
     if len(fs):
-        post, trace = forward_reasoning(fs.mixtures, cfg, fs.labels)
+        post, trace, rejected = verified_reasoning(fs.mixtures, fs.labels, check, cfg)
+        post = add_shared_error(post, cfg.shared_error_rot_deg, cfg.shared_error_trans_m)
     else:
-        post, trace = MPG.uniform(box), []
+        post, trace, rejected = MPG.uniform(box), [], []
     reasoning_s = time.perf_counter() - t1
     timings = {"features_s": features_s, "reasoning_s": reasoning_s}
     post.meta.update({
         "features_used": [t["feature"] for t in trace], "trace": trace, "timings": timings,
-        "n_matches": len(fs),
+        "n_matches": len(fs), "rejected_modes": rejected,
     })  # fmt: skip
     return ObjectEstimate(model.obj_id, post, fs.mixtures, fs.matches, timings)
 

@@ -222,6 +222,56 @@ def widen(sd: np.ndarray, inflation: float) -> np.ndarray:
     return 2.0 * np.arctan(np.sqrt(inflation) * np.tan(0.5 * sd))
 
 
+def symmetric_hypotheses(model, taught: np.ndarray):
+    """Taught hypotheses of matched features: every symmetric copy of each one.
+
+    With discrete symmetries ``S`` in the model's ``models_info`` (``T_obj_obj``), the copies
+    of taught feature ``(p, n, r)`` are ``(S p, R_S n, R_S r)`` for the identity and each ``S``:
+    a view that cannot tell the symmetric poses apart keeps one mode per symmetric pose.
+    Otherwise the taught symmetry groups (``sym_group``) give the copies.
+
+    Returns
+    -------
+    hyp_feature (H,), p (H,3), n (H,3), r (H,3)
+        Owner (position in ``taught``) and object-frame position, normal, reference direction.
+    """
+    feats = model.features
+    syms = [np.asarray(S, float) for S in (model.info.symmetries_discrete or [])]
+    if not syms:
+        hyp_f, hyp_t = group_members(feats.sym_group, taught)
+        return hyp_f, feats.positions[hyp_t], feats.normals[hyp_t], feats.ref_dirs[hyp_t]
+    T = np.stack([np.eye(4)] + syms)  # (G,4,4)
+    G, n = len(T), len(taught)
+    R, t = T[:, :3, :3], T[:, :3, 3]
+    p = np.einsum("gij,nj->ngi", R, feats.positions[taught]) + t[None]
+    nn = np.einsum("gij,nj->ngi", R, feats.normals[taught])
+    r = np.einsum("gij,nj->ngi", R, feats.ref_dirs[taught])
+    return np.repeat(np.arange(n), G), p.reshape(-1, 3), nn.reshape(-1, 3), r.reshape(-1, 3)
+
+
+def inject_wrong_matches(
+    taught: np.ndarray, positions: np.ndarray, fraction: float, rng: np.random.Generator,
+    min_distance: float = 0.02,
+) -> np.ndarray:  # fmt: skip
+    """Replace ``round(fraction n)`` of the matched taught indices by wrong ones.
+
+    Each replaced match points to a random taught feature at least ``min_distance`` (m) from
+    the original one (so it is surely wrong, not a near-duplicate); the ratio-test value is
+    kept, so the wrong match is as "distinctive" as the one it replaces.
+    """
+    taught = taught.copy()
+    n = len(taught)
+    m = int(round(fraction * n))
+    if m == 0 or len(positions) < 2:
+        return taught
+    which = rng.choice(n, size=m, replace=False)
+    new = rng.integers(0, len(positions), size=(m, 16))  # candidates; the first far one is used
+    far = np.linalg.norm(positions[new] - positions[taught[which]][:, None], axis=2) >= min_distance
+    ok = far.any(axis=1)
+    taught[which[ok]] = new[ok, np.argmax(far[ok], axis=1)]
+    return taught
+
+
 def features(
     frame: Frame, model, cfg: EstimateConfig, kps: FrameKeypoints, region: np.ndarray | None
 ) -> FeatureSet:
@@ -240,14 +290,16 @@ def features(
     meas, keep = measure_keypoints(frame, kps.xy[q_idx], kps.angle[q_idx], cfg)
     taught = mt.train[keep]
     ratio = mt.ratio[keep]
+    if cfg.outlier_fraction > 0:  # robustness experiments only (configs/estimate.yaml)
+        rng = np.random.default_rng([frame.scene_id, frame.im_id, 7])
+        taught = inject_wrong_matches(taught, feats.positions, cfg.outlier_fraction, rng)
     order = np.argsort(ratio, kind="stable")[: cfg.max_features]  # most distinctive first
     if not len(order):
         return FeatureSet.empty()
     meas = {k: v[order] for k, v in meas.items()}
     taught, ratio = taught[order], ratio[order]
     n = len(order)
-    # hypotheses: every symmetric copy of the matched taught feature
-    hyp_f, hyp_t = group_members(feats.sym_group, taught)
+    hyp_f, hyp_p, hyp_n, hyp_r = symmetric_hypotheses(model, taught)
     # Features share error sources (depth bias, texture aliasing); treating them as independent
     # makes the fused posterior too sharp. Inflating each feature's covariance by κ (tempering
     # its likelihood by 1/κ) accounts for that.
@@ -255,8 +307,7 @@ def features(
     mixtures = object_pose_mixtures(
         meas["P"], infl * meas["cov_P"], meas["normal"], widen(meas["normal_sd"], infl),
         meas["dir"], np.full(n, widen(np.deg2rad(cfg.angle_sd_deg), infl)),
-        hyp_f, feats.positions[hyp_t], feats.normals[hyp_t], feats.ref_dirs[hyp_t],
-        np.full(n, cfg.p_wrong), box, cfg.split_tolerance,
+        hyp_f, hyp_p, hyp_n, hyp_r, np.full(n, cfg.p_wrong), box, cfg.split_tolerance,
     )  # fmt: skip
     matches = {"uv": meas["uv"], "p_obj": feats.positions[taught], "p_cam": meas["P"],
                "kind": np.full(n, KIND_SIFT)}  # fmt: skip
