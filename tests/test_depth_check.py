@@ -1,0 +1,70 @@
+"""Depth consistency of pose hypotheses (mpgpose/sensors/depth_check.py) and its use in reasoning.
+
+References: the ground-truth pose of a shipped RGB-D sample (consistent by construction), poses
+moved away from it by known amounts, and a brute-force per-point classification.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from mpgpose.mpg.mixture import PG
+from mpgpose.pipeline.estimator import add_shared_error
+from mpgpose.pipeline.frames import SceneFrames
+from mpgpose.pipeline.run import load_models
+from mpgpose.sensors.depth_check import surface_samples, violation_fraction
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _frame_and_samples():
+    model = load_models([ROOT / "models" / "taught" / "obj_000001"])[1]
+    sf = SceneFrames(ROOT / "data_samples" / "saltbox_rgbd", 0)
+    frame = sf.load(0, [1]).frame
+    pts, nrm = surface_samples(model.mesh.vertices, model.mesh.faces, 400,
+                               np.random.default_rng(1))  # fmt: skip
+    return frame, sf.gt[0][0], pts, nrm
+
+
+def test_surface_samples_lie_on_the_mesh():
+    model = load_models([ROOT / "models" / "taught" / "obj_000001"])[1]
+    pts, nrm = surface_samples(model.mesh.vertices, model.mesh.faces, 500,
+                               np.random.default_rng(0))  # fmt: skip
+    lo, hi = model.mesh.vertices.min(0), model.mesh.vertices.max(0)
+    # the salt box is a box: every sample lies on one of its six faces, normal along that axis
+    on_face = np.isclose(pts, lo, atol=1e-9) | np.isclose(pts, hi, atol=1e-9)
+    assert on_face.any(axis=1).all()
+    assert np.allclose(np.abs(nrm).max(axis=1), 1.0)
+
+
+def test_gt_pose_is_consistent_and_displaced_poses_are_not():
+    frame, gt, pts, nrm = _frame_and_samples()
+    R, t = gt.R_cam_obj, gt.t_cam_obj
+    poses_t = np.array([t, t + [0, 0, 0.05], t + [0.08, 0, 0], t + [0, 0, -0.05]])
+    v, n = violation_fraction(np.repeat(R[None], 4, 0), poses_t, pts, nrm, frame.K,
+                              frame.depth, 0.015)  # fmt: skip
+    assert n[0] > 50 and v[0] < 0.05
+    assert v[1] < 0.05  # 5 cm behind the surface: hidden by the real box ("occluded"), allowed
+    assert v[2] > 0.3  # beside the box: the background is far behind
+    assert v[3] > 0.3  # 5 cm in front: the camera sees the real surface behind it
+    # brute force for the displaced-forward pose, point by point
+    p = pts @ R.T + poses_t[3]
+    facing = np.sum((nrm @ R.T) * p, axis=1) < 0
+    u = np.rint(frame.K[0, 0] * p[:, 0] / p[:, 2] + frame.K[0, 2]).astype(int)
+    w = np.rint(frame.K[1, 1] * p[:, 1] / p[:, 2] + frame.K[1, 2]).astype(int)
+    inside = (u >= 0) & (u < frame.depth.shape[1]) & (w >= 0) & (w < frame.depth.shape[0])
+    sel = facing & inside
+    d = frame.depth[w[sel], u[sel]]
+    ok = np.isfinite(d)
+    assert np.isclose(v[3], np.mean(d[ok] > p[sel][ok, 2] + 0.015))
+
+
+def test_shared_error_adds_the_stated_covariance():
+    pg = PG(np.array([1.0, 0, 0, 0]), np.zeros(6), np.eye(6) * 1e-6)
+    out = add_shared_error(pg, 0.2, 0.0004)
+    extra = out.cov[0] - pg.cov[0]
+    assert np.allclose(np.diag(extra)[:3], np.tan(np.deg2rad(0.1)) ** 2)
+    assert np.allclose(np.diag(extra)[3:], 0.0004**2)
+    assert np.allclose(extra - np.diag(np.diag(extra)), 0.0)
