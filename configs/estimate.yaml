@@ -12,6 +12,7 @@ min_detection_score: 0.0    # --detections: ignore detections scoring below this
 # ---------------------------------------------------------------- feature sources
 features: [sift]            # sources fused for every object (merged, most distinctive first):
                             # sift = SIFT keypoints matched to the taught descriptors
+                            # oriented_points = oriented surface points from depth (FPFH/PPF)
 
 # ---------------------------------------------------------------- SIFT and matching
 sift_contrast_threshold: 0.04   # OpenCV SIFT contrast threshold
@@ -101,6 +102,33 @@ edge_split_tolerance: 1.0       # composition with the edge-to-object transform:
 # The SIFT matches as bare 3-D points, orientation unknown: a covering of SO(3) (sensors/point.py).
 point_rotations: 60             # components per point: 60 = the icosahedral group (most uniform),
                                 # other counts use a super-Fibonacci spiral
+
+# ---------------------------------------------------------------- oriented surface points ("oriented_points")
+# Depth only, for texture-poor objects (pipeline/oriented_source.py, docs/realdata.md).
+oriented_voxel_frac: 0.05        # voxel of scene and model oriented points = this x diameter
+oriented_fpfh_radius_frac: 0.2   # FPFH radius = this x diameter
+oriented_normal_radius_vox: 1.5  # scene normals: PCA over this many voxels (full-resolution depth)
+oriented_min_points: 10          # fewer scene oriented points in the region: no features
+oriented_ppf_angle_deg: 12.0     # point-pair feature angle bins (distance bins = one voxel)
+oriented_ppf_alpha_bins: 30      # bins of the rotation about the normal in the voting
+oriented_ref_step: 3             # every n-th scene point is a voting reference point
+oriented_peaks: 2                # pose hypotheses per reference point
+oriented_fpfh_knn: 0             # > 0: a reference point votes only for its k nearest model points
+                                 # in FPFH space (0 = all; FPFH on Kinect depth is too noisy to help)
+oriented_support_tol_m: 0.01     # hypothesis check: model point agrees with the depth within this
+oriented_violation_weight: 2.0   # score = agreeing points - this x points the camera sees through
+oriented_refine: 8               # best hypotheses refined by point-to-plane ICP, then re-scored
+oriented_icp_iterations: 30      # ICP iterations per stage (correspondence 0.05 d, then 0.02 d)
+oriented_assoc_tol_m: 0.01       # scene point matched to the nearest model point within this ...
+oriented_assoc_normal_deg: 45.0  # ... whose normal agrees within this
+oriented_point_sd_m: 0.003       # floor of the point sd along the normal (sensor noise, bias, mesh)
+oriented_tangent_sd_frac: 0.5    # point sd across the normal = this x voxel (which model point)
+oriented_normal_sd_deg: 10.0     # tilt sd of a measured normal
+oriented_ring: 12                # components of a single point's ring about its normal
+oriented_ring_sd_frac: 0.5       # their rotation sd about the normal = this x spacing (overlap)
+oriented_pairs: 4                # pairs of matched points fused first (rotation pinned)
+oriented_p_wrong: 0.25           # weight of each oriented-point feature's uniform component
+oriented_max_features: 40        # features per object (pairs + rings, spread by farthest points)
 
 max_features: 60            # fuse at most this many matches (most distinctive = lowest ratio first)
 min_features: 8             # never stop before this many

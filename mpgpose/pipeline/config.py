@@ -74,6 +74,30 @@ class EstimateConfig:
     edge_split_tolerance: float = 1.0
     # point-only features (pipeline/point_source.py; used when "points" is in `features`)
     point_rotations: int = 60
+    # oriented surface points from depth (pipeline/oriented_source.py; "oriented_points")
+    oriented_voxel_frac: float = 0.05
+    oriented_fpfh_radius_frac: float = 0.2
+    oriented_normal_radius_vox: float = 1.5
+    oriented_min_points: int = 10
+    oriented_ppf_angle_deg: float = 12.0
+    oriented_ppf_alpha_bins: int = 30
+    oriented_ref_step: int = 3
+    oriented_peaks: int = 2
+    oriented_fpfh_knn: int = 0
+    oriented_support_tol_m: float = 0.01
+    oriented_violation_weight: float = 2.0
+    oriented_refine: int = 8
+    oriented_icp_iterations: int = 30
+    oriented_assoc_tol_m: float = 0.01
+    oriented_assoc_normal_deg: float = 45.0
+    oriented_point_sd_m: float = 0.003
+    oriented_tangent_sd_frac: float = 0.5
+    oriented_normal_sd_deg: float = 10.0
+    oriented_ring: int = 12
+    oriented_ring_sd_frac: float = 0.5
+    oriented_pairs: int = 4
+    oriented_p_wrong: float = 0.25
+    oriented_max_features: int = 40
     # forward reasoning
     max_features: int = 60
     min_features: int = 8

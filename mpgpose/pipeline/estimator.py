@@ -27,7 +27,7 @@ from ..sensors.depth_check import (
     surface_samples,
     violation_fraction,
 )
-from . import edge_source, point_source, sift_source
+from . import edge_source, oriented_source, point_source, sift_source
 from .config import EstimateConfig
 from .feature_set import FeatureSet, combine
 from .types import Frame, ObjectEstimate
@@ -36,7 +36,8 @@ __all__ = ["FEATURE_SOURCES", "EstimateConfig", "estimate_frame", "estimate_obje
            "forward_reasoning", "mixture_spread"]  # fmt: skip
 
 # name in the config's ``features`` list -> module with prepare() and features()
-FEATURE_SOURCES = {"sift": sift_source, "edges": edge_source, "points": point_source}
+FEATURE_SOURCES = {"sift": sift_source, "oriented_points": oriented_source,
+                   "edges": edge_source, "points": point_source}  # fmt: skip
 
 
 def mixture_spread(m: MPG) -> tuple[int, float, float, float]:

@@ -1,0 +1,387 @@
+"""Geometric features from depth: oriented surface points, FPFH, point-pair features (PPF).
+
+Oriented points ``(p, n)`` (position, unit outward normal) on the model and in the depth image,
+their local shape descriptor (Open3D's FPFH), and the classical point-pair feature of Drost et
+al. (2010) with its voting scheme, which turns pairs of oriented points into object-pose
+hypotheses ``T_cam_obj``. Every array is in metres; scene points are in the camera frame
+(``p_cam``), model points in the object frame (``p_obj``); normals are unit and point outwards
+(model) or towards the camera (scene).
+
+Point-pair feature of ``(p1, n1), (p2, n2)``, ``d = p2 - p1``::
+
+    F = (|d|, ∠(n1, d), ∠(n2, d), ∠(n1, n2))
+
+Alignment: ``T_g(p1, n1)`` translates ``p1`` to the origin and rotates ``n1`` onto ``+x``; the
+angle ``α`` about ``x`` that brings the aligned ``d`` into the half plane ``y > 0, z = 0``
+completes the frame. A scene pair matched to a model pair gives
+``T_cam_obj = T_g(s)⁻¹ R_x(α_m − α_s) T_g(m)``.
+
+This module may use Open3D and SciPy (perception layer); the sensor models do not.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "OrientedPoints", "PPFModel", "align_to_x", "back_project_region", "build_ppf_model",
+    "compute_fpfh", "depth_support_scores", "icp_point_to_plane", "model_oriented_points",
+    "pair_features", "ppf_vote", "scene_oriented_points", "voxel_grid_mean",
+]  # fmt: skip
+
+
+@dataclass
+class OrientedPoints:
+    """Oriented points with descriptors.
+
+    Attributes
+    ----------
+    points : (n,3)
+        Positions (m; object frame for a model, camera frame for a scene).
+    normals : (n,3)
+        Unit normals (outward on a model, towards the camera in a scene).
+    fpfh : (n,33) or None
+        FPFH descriptors (Open3D), L1-normalized to sum 1 per row (None when not computed).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    fpfh: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def _o3d():
+    import open3d as o3d
+
+    return o3d
+
+
+def compute_fpfh(points: np.ndarray, normals: np.ndarray, radius: float) -> np.ndarray:
+    """FPFH descriptors ``(n,33)`` (Open3D), each row L1-normalized (zeros stay zeros)."""
+    o3d = _o3d()
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
+    pc.normals = o3d.utility.Vector3dVector(np.asarray(normals, float))
+    f = o3d.pipelines.registration.compute_fpfh_feature(
+        pc, o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius), max_nn=100)
+    )
+    d = np.asarray(f.data, float).T
+    s = d.sum(axis=1, keepdims=True)
+    return np.where(s > 0, d / np.maximum(s, 1e-12), 0.0)
+
+
+def voxel_grid_mean(
+    points: np.ndarray, normals: np.ndarray, voxel: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel downsampling: mean position and renormalized mean normal per occupied voxel.
+
+    Deterministic (voxels ordered by their integer coordinates).
+    """
+    key = np.floor(points / voxel).astype(np.int64)
+    _, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    n = inv.max() + 1 if len(inv) else 0
+    cnt = np.bincount(inv, minlength=n).astype(float)
+    P = np.stack([np.bincount(inv, points[:, i], n) for i in range(3)], axis=1) / cnt[:, None]
+    N = np.stack([np.bincount(inv, normals[:, i], n) for i in range(3)], axis=1)
+    norm = np.linalg.norm(N, axis=1, keepdims=True)
+    ok = norm[:, 0] > 1e-9
+    return P[ok], N[ok] / norm[ok]
+
+
+def model_oriented_points(
+    vertices: np.ndarray, faces: np.ndarray, voxel: float, fpfh_radius: float | None,
+    n_samples: int = 40_000, seed: int = 0,
+) -> OrientedPoints:  # fmt: skip
+    """Oriented points of a mesh (object frame): dense area-weighted samples, voxel-averaged.
+
+    ``n_samples`` surface samples (seeded generator: deterministic) with their face normals are
+    averaged per voxel of size ``voxel`` (m); FPFH at ``fpfh_radius`` (m; None: none).
+    """
+    rng = np.random.default_rng(seed)
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    cr = np.cross(b - a, c - a)
+    area = 0.5 * np.linalg.norm(cr, axis=1)
+    keep = area > 0
+    a, b, c, cr, area = a[keep], b[keep], c[keep], cr[keep], area[keep]
+    tri = rng.choice(len(area), size=int(n_samples), p=area / area.sum())
+    r1, r2 = rng.random(int(n_samples)), rng.random(int(n_samples))
+    s = np.sqrt(r1)
+    pts = (1 - s)[:, None] * a[tri] + (s * (1 - r2))[:, None] * b[tri] + (s * r2)[:, None] * c[tri]
+    nrm = cr[tri] / np.linalg.norm(cr[tri], axis=1, keepdims=True)
+    P, N = voxel_grid_mean(pts, nrm, voxel)
+    return OrientedPoints(P, N, None if fpfh_radius is None else compute_fpfh(P, N, fpfh_radius))
+
+
+def back_project_region(
+    depth: np.ndarray, K: np.ndarray, region: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points ``(n,3)`` of the valid depth pixels inside ``region``, and ``uv``."""
+    H, W = depth.shape
+    mask = np.isfinite(depth) & (depth > 0)
+    if region is not None:
+        mask &= region
+    v, u = np.nonzero(mask)
+    z = depth[v, u]
+    x = (u - K[0, 2]) * z / K[0, 0]
+    y = (v - K[1, 2]) * z / K[1, 1]
+    return np.stack([x, y, z], axis=1), np.stack([u, v], axis=1).astype(float)
+
+
+def scene_oriented_points(
+    depth: np.ndarray, K: np.ndarray, region: np.ndarray | None, voxel: float,
+    normal_radius: float, fpfh_radius: float,
+) -> OrientedPoints:  # fmt: skip
+    """Oriented points of the depth inside ``region`` (camera frame).
+
+    Normals by Open3D's PCA over a ``normal_radius`` neighbourhood of the full-resolution
+    points (oriented towards the camera), then voxel averaging at ``voxel`` and FPFH at
+    ``fpfh_radius``.
+    """
+    o3d = _o3d()
+    P, _ = back_project_region(depth, K, region)
+    if len(P) < 10:
+        return OrientedPoints(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 33)))
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+    pc.estimate_normals(
+        o3d.geometry.KDTreeSearchParamHybrid(radius=float(normal_radius), max_nn=60)
+    )
+    N = np.asarray(pc.normals)
+    N = np.where((np.sum(N * P, axis=1) > 0)[:, None], -N, N)  # towards the camera (origin)
+    Pd, Nd = voxel_grid_mean(P, N, voxel)
+    return OrientedPoints(Pd, Nd, compute_fpfh(Pd, Nd, fpfh_radius))
+
+
+# ---------------------------------------------------------------------- point-pair features
+def align_to_x(n: np.ndarray) -> np.ndarray:
+    """Rotations ``(n,3,3)`` taking unit vectors ``n (n,3)`` onto ``+x`` (minimal rotation)."""
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    ex = np.array([1.0, 0.0, 0.0])
+    axis = np.cross(n, ex)
+    s = np.linalg.norm(axis, axis=1)
+    c = n[:, 0]
+    out = np.empty((len(n), 3, 3))
+    k = np.where(s[:, None] > 1e-12, axis / np.maximum(s, 1e-12)[:, None], np.array([0, 0, 1.0]))
+    Kx = np.zeros((len(n), 3, 3))
+    Kx[:, 0, 1], Kx[:, 0, 2] = -k[:, 2], k[:, 1]
+    Kx[:, 1, 0], Kx[:, 1, 2] = k[:, 2], -k[:, 0]
+    Kx[:, 2, 0], Kx[:, 2, 1] = -k[:, 1], k[:, 0]
+    ang = np.arctan2(s, c)
+    out[:] = np.eye(3)
+    out += np.sin(ang)[:, None, None] * Kx + (1 - np.cos(ang))[:, None, None] * (Kx @ Kx)
+    return out
+
+
+def pair_features(
+    p1: np.ndarray, n1: np.ndarray, p2: np.ndarray, n2: np.ndarray, R1: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Point-pair features ``(m,4)`` (distance m, three angles rad) and angles ``α (m,)``.
+
+    ``R1 (m,3,3)``: :func:`align_to_x` of ``n1``. ``α`` is the angle about ``x`` that brings
+    ``R1 (p2 - p1)`` into the half plane ``y > 0, z = 0``.
+    """
+    d = p2 - p1
+    dist = np.linalg.norm(d, axis=1)
+    du = d / np.maximum(dist, 1e-12)[:, None]
+
+    def ang(a, b):
+        return np.arccos(np.clip(np.sum(a * b, axis=1), -1.0, 1.0))
+
+    F = np.stack([dist, ang(n1, du), ang(n2, du), ang(n1, n2)], axis=1)
+    v = np.einsum("mij,mj->mi", R1, d)
+    return F, np.arctan2(-v[:, 2], v[:, 1])
+
+
+@dataclass
+class PPFModel:
+    """Hash table of a model's point-pair features.
+
+    Attributes
+    ----------
+    points, normals : (M,3)
+        Model oriented points (object frame).
+    R_g : (M,3,3)
+        :func:`align_to_x` of each model normal.
+    keys : (E,) int64
+        Quantized feature of every stored pair, sorted.
+    ref : (E,) int
+        Model reference point of each stored pair.
+    alpha : (E,) float
+        Its angle ``α_m``.
+    dist_step, angle_step : float
+        Quantization (m, rad). ``max_dist``: longest stored pair (m).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    R_g: np.ndarray
+    keys: np.ndarray
+    ref: np.ndarray
+    alpha: np.ndarray
+    dist_step: float
+    angle_step: float
+    max_dist: float
+
+
+def _quantize(F: np.ndarray, dist_step: float, angle_step: float) -> np.ndarray:
+    na = int(np.ceil(np.pi / angle_step)) + 1
+    qd = np.floor(F[:, 0] / dist_step).astype(np.int64)
+    qa = np.floor(F[:, 1:] / angle_step).astype(np.int64)
+    return ((qd * na + qa[:, 0]) * na + qa[:, 1]) * na + qa[:, 2]
+
+
+def build_ppf_model(
+    points: np.ndarray, normals: np.ndarray, dist_step: float, angle_step: float
+) -> PPFModel:
+    """All ordered pairs ``(i, j), i ≠ j`` of the model points, hashed (Drost et al. 2010)."""
+    M = len(points)
+    R_g = align_to_x(normals)
+    i, j = np.nonzero(~np.eye(M, dtype=bool))
+    F, alpha = pair_features(points[i], normals[i], points[j], normals[j], R_g[i])
+    keys = _quantize(F, dist_step, angle_step)
+    order = np.argsort(keys, kind="stable")
+    return PPFModel(points, normals, R_g, keys[order], i[order], alpha[order], dist_step,
+                    angle_step, float(F[:, 0].max()))  # fmt: skip
+
+
+def ppf_vote(
+    model: PPFModel, scene: OrientedPoints, ref_idx: np.ndarray, n_alpha: int = 30,
+    allowed: np.ndarray | None = None, peaks: int = 1,
+) -> dict:  # fmt: skip
+    """Pose hypotheses ``T_cam_obj`` by point-pair voting from the scene reference points.
+
+    Each reference point ``r`` is paired with every scene point within the model's longest
+    pair; each pair votes for the (model point, α) of every stored model pair in the same
+    feature bin; the ``peaks`` best (model point, α) per reference point become hypotheses.
+
+    Parameters
+    ----------
+    model : PPFModel
+    scene : OrientedPoints
+        Scene oriented points (camera frame).
+    ref_idx : (r,) int
+        Indices of the scene reference points.
+    n_alpha : int
+        Number of α bins over ``[-π, π)``.
+    allowed : (r, M) bool, optional
+        Model points a reference point may vote for (e.g. from descriptor matching).
+    peaks : int
+        Hypotheses per reference point.
+
+    Returns
+    -------
+    dict
+        ``R (h,3,3)``, ``t (h,3)`` (``T_cam_obj``), ``votes (h,)``, ``ref (h,)`` scene
+        reference index, ``model_ref (h,)`` model point index.
+    """
+    M = len(model.points)
+    S = scene.points
+    tree = cKDTree(S)
+    nb = tree.query_ball_point(S[ref_idx], model.max_dist)
+    lens = np.array([len(x) for x in nb])
+    ri = np.repeat(np.arange(len(ref_idx)), lens)
+    sj = np.concatenate([np.asarray(x, int) for x in nb]) if len(nb) else np.zeros(0, int)
+    si = ref_idx[ri]
+    keep = si != sj
+    ri, si, sj = ri[keep], si[keep], sj[keep]
+    Rs = align_to_x(scene.normals[ref_idx])
+    F, alpha_s = pair_features(S[si], scene.normals[si], S[sj], scene.normals[sj], Rs[ri])
+    keys = _quantize(F, model.dist_step, model.angle_step)
+    lo = np.searchsorted(model.keys, keys, "left")
+    hi = np.searchsorted(model.keys, keys, "right")
+    cnt = hi - lo
+    owner = np.repeat(np.arange(len(keys), dtype=np.int32), cnt)
+    e = np.arange(int(cnt.sum()), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt - lo, cnt)
+    mref = model.ref[e]
+    if allowed is not None:
+        ok = allowed[ri[owner], mref]
+        owner, e, mref = owner[ok], e[ok], mref[ok]
+    # α = α_m − α_s, binned over [-π, π): bin = floor((α + π) n_alpha / 2π) mod n_alpha
+    scale = n_alpha / (2 * np.pi)
+    a_s = ((np.pi - alpha_s) * scale).astype(np.float32)
+    a_m = (model.alpha * scale).astype(np.float32)
+    abin = np.floor(a_m[e] + a_s[owner]).astype(np.int64) % n_alpha
+    base = ri.astype(np.int64) * (M * n_alpha)
+    acc = np.bincount(base[owner] + mref * n_alpha + abin, minlength=len(ref_idx) * M * n_alpha)
+    acc = acc.reshape(len(ref_idx), M * n_alpha)
+    top = np.argsort(-acc, axis=1, kind="stable")[:, :peaks]
+    r_h = np.repeat(np.arange(len(ref_idx)), peaks)
+    flat = top.reshape(-1)
+    votes = acc[r_h, flat]
+    m_h, a_h = flat // n_alpha, flat % n_alpha
+    alpha_h = -np.pi + (a_h + 0.5) * 2 * np.pi / n_alpha
+    ca, sa = np.cos(alpha_h), np.sin(alpha_h)
+    Rx = np.zeros((len(r_h), 3, 3))
+    Rx[:, 0, 0] = 1
+    Rx[:, 1, 1], Rx[:, 1, 2], Rx[:, 2, 1], Rx[:, 2, 2] = ca, -sa, sa, ca
+    # T = T_g(s)⁻¹ R_x(α) T_g(m): p_cam = Rsᵀ (Rx (Rm (p - m)) ) + s
+    R = np.einsum("hji,hjk,hkl->hil", Rs[r_h], Rx, model.R_g[m_h])
+    t = S[ref_idx[r_h]] - np.einsum("hij,hj->hi", R, model.points[m_h])
+    return {"R": R, "t": t, "votes": votes, "ref": ref_idx[r_h], "model_ref": m_h}
+
+
+def depth_support_scores(
+    R: np.ndarray, t: np.ndarray, model_pts: np.ndarray, model_nrm: np.ndarray,
+    depth: np.ndarray, K: np.ndarray, tol: float, region: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Agreement of pose hypotheses with the depth image.
+
+    For each hypothesis ``(R (h,3,3), t (h,3))`` the model points whose normals face the camera
+    are projected; a point is *supported* when the measured depth at its pixel is within
+    ``tol`` (m) of its depth, a *violation* when the measured surface lies more than ``tol``
+    behind it (the camera would see through the object there), and occluded otherwise. With a
+    ``region`` (the object's evidence mask, e.g. its visible box), a point that would be
+    visible (not occluded) outside the region is a violation too.
+
+    Returns
+    -------
+    support, violation, n_front : (h,) int
+    """
+    H, W = depth.shape
+    pc = np.einsum("hij,mj->hmi", R, model_pts) + t[:, None, :]
+    nc = np.einsum("hij,mj->hmi", R, model_nrm)
+    front = (np.sum(nc * pc, axis=2) < 0) & (pc[:, :, 2] > 1e-3)
+    z = np.maximum(pc[:, :, 2], 1e-3)
+    u = np.rint(K[0, 0] * pc[:, :, 0] / z + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * pc[:, :, 1] / z + K[1, 2]).astype(np.int64)
+    inside = front & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    d = depth[np.clip(v, 0, H - 1), np.clip(u, 0, W - 1)]
+    valid = inside & np.isfinite(d) & (d > 0)
+    sup = valid & (np.abs(d - z) < tol)
+    vio = valid & (d > z + tol)
+    if region is not None:
+        out = ~region[np.clip(v, 0, H - 1), np.clip(u, 0, W - 1)]
+        seen = inside & ~(valid & (d < z - tol))  # not occluded by a nearer surface
+        vio |= out & seen
+        sup &= ~out
+    return sup.sum(1), vio.sum(1), front.sum(1)
+
+
+def icp_point_to_plane(
+    R: np.ndarray, t: np.ndarray, scene_pts: np.ndarray, model_pts: np.ndarray,
+    model_normals: np.ndarray, max_corr: float, iterations: int = 30,
+) -> tuple[np.ndarray, np.ndarray, float]:  # fmt: skip
+    """Open3D point-to-plane ICP of scene points (camera frame) onto the model surface.
+
+    Starts from ``T_cam_obj = (R (3,3), t (3,))`` and returns the refined ``(R, t, fitness)``
+    (fitness: fraction of scene points with a model point within ``max_corr`` m).
+    """
+    o3d = _o3d()
+    reg = o3d.pipelines.registration
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(scene_pts, float)))
+    tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(model_pts, float)))
+    tgt.normals = o3d.utility.Vector3dVector(np.asarray(model_normals, float))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    out = reg.registration_icp(
+        src, tgt, float(max_corr), np.linalg.inv(T), reg.TransformationEstimationPointToPlane(),
+        reg.ICPConvergenceCriteria(max_iteration=int(iterations)),
+    )  # fmt: skip
+    T_co = np.linalg.inv(np.asarray(out.transformation))
+    return T_co[:3, :3], T_co[:3, 3], float(out.fitness)
