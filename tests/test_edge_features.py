@@ -273,6 +273,25 @@ def test_edge_source_on_a_sample_frame_feeds_forward_reasoning():
     assert np.sum(ll > lu + 3) >= 3
 
 
+def test_models_without_edges_give_no_features():
+    from types import SimpleNamespace
+
+    from mpgpose.objects.edges import EdgeFeatures
+    from mpgpose.pipeline import edge_source
+    from mpgpose.pipeline.config import EstimateConfig
+    from mpgpose.pipeline.types import Frame
+
+    rgb, depth, K, _ = _rendered()
+    frame = Frame(0, 0, rgb, depth, np.full_like(depth, 0.001), K)
+    cfg = EstimateConfig(features=["edges"])
+    shared = edge_source.prepare(frame, cfg)
+    assert len(shared.segments) > 0
+    z3, zi = np.zeros((0, 3)), np.zeros(0, int)
+    for edges in (None, EdgeFeatures(z3, z3, z3, z3, np.zeros(0), zi, zi)):  # e.g. the can
+        fs = edge_source.features(frame, SimpleNamespace(edges=edges), cfg, shared, None)
+        assert len(fs) == 0
+
+
 @pytest.mark.parametrize("deg", [0.0, 179.0])
 def test_edge_frames_are_rotations(deg):
     from mpgpose.sensors.edge import edge_frames

@@ -31,7 +31,9 @@ of ``T_cam_obj`` per hypothesis; hypotheses share ``1 − p_wrong`` equally and 
 component carries ``p_wrong`` (wrong match, or not an edge of this object).
 
 The two senses of a model edge are the two hypotheses ``(d, r)`` and ``(−d, r)``: together they
-also cover the swap of which face lies on which side of the image edge.
+also cover the swap of which face lies on which side of the image edge. At a silhouette the
+measured side of the visible face (``side_cam``) keeps, per face, only the sense that puts the
+face there: two hypotheses per model edge, like a crease.
 """
 
 from __future__ import annotations
