@@ -33,7 +33,7 @@ from ..perception.edges import Segments3D, detect_segments, lift_segments
 from ..sensors.edge import edge_hypotheses, edge_pose_mixtures
 from .config import EstimateConfig
 from .feature_set import KIND_EDGE, FeatureSet
-from .sift_source import in_region
+from .sift_source import in_region, widen
 from .types import Frame
 
 
@@ -95,7 +95,8 @@ def features(
     box = Box(np.asarray(cfg.box_min, float), np.asarray(cfg.box_max, float))
     infl = cfg.covariance_inflation
     mixtures = edge_pose_mixtures(
-        s.mid, infl * s.cov_mid, s.direction, s.dir_sd, ref, axis_sd, length, hyp,
+        s.mid, infl * s.cov_mid, s.direction, widen(s.dir_sd, infl), ref, widen(axis_sd, infl),
+        length, hyp,
         np.full(n, cfg.edge_p_wrong), box, side_cam=side,
         along_sd_min_m=cfg.edge_along_sd_min_m, split_tolerance=cfg.edge_split_tolerance,
     )  # fmt: skip
