@@ -244,3 +244,17 @@ def test_shifted_estimates_are_worse(tmp_path):
     assert s["coverage_95"] == 0.0  # the GT is far outside the narrow components
     d = M.mssd_thresholds(0.152970585)[1]
     assert d == pytest.approx(0.0152970585)
+
+
+def test_min_visib_drops_barely_visible_targets(fake_out):
+    """BOP's rule: GT instances with visib_fract below the threshold are not targets."""
+    out, info = fake_out
+    gt_info = json.loads((DATA / "scene_gt_info.json").read_text())
+    visib = {int(k): v[0]["visib_fract"] for k, v in gt_info.items()}
+    ims = sorted(json.loads((DATA / "scene_gt.json").read_text()))[: info["n_gt"]]
+    cut = 0.9  # between the samples' values (0.53, 0.82 and 1.0)
+    expected = sum(visib[int(i)] >= cut for i in ims)
+    assert 0 < expected < info["n_gt"]
+    rep = evaluate_run(out, DATA, MODELS, n_samples=100, seed=0, baselines=False, min_visib=cut)
+    assert rep["summary"]["mpgpose"]["n_gt"] == expected
+    assert rep["settings"]["min_visib"] == cut

@@ -58,6 +58,12 @@ def evaluate_cmd(
     plots: Path = typer.Option(
         None, "--plots", help="Also write error histograms and the calibration plot (PNG) here."
     ),
+    min_visib: float = typer.Option(
+        0.1,
+        "--min-visib",
+        help="GT instances less visible than this (visib_fract of "
+        "scene_gt_info.json) are not targets, as in BOP (0.1); 0 counts every instance.",
+    ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No per-frame progress on stderr."),
 ) -> None:
     """Score an estimate output against the dataset's ground truth (docs/evaluation.md)."""
@@ -81,6 +87,7 @@ def evaluate_cmd(
         n_samples=samples,
         seed=seed,
         max_points=max_points,
+        min_visib=min_visib,
         log=log,
     )
     checks = None

@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import InputError
 from ..geometry import from_chart, matrix_to_quat, quat_to_matrix
 from ..io.atomic import write_text_atomic
-from ..io.bop import image_path, read_depth, read_scene_camera, read_scene_gt
+from ..io.bop import image_path, read_depth, read_scene_camera, read_scene_gt, read_scene_gt_info
 from ..io.dataset import RESULTS_CSV, STATUS_JSON, SUMMARY_JSON, list_scenes, object_stem
 from ..io.mixture_files import load_mixture
 from . import metrics as M
@@ -309,6 +309,7 @@ def evaluate_run(
     seed: int = 0,
     max_points: int = 2000,
     max_sym_disc_step: float = M.MAX_SYM_DISC_STEP,
+    min_visib: float = 0.1,
     log=None,
 ) -> dict:
     """Score an ``estimate`` output folder against a BOP dataset.
@@ -334,6 +335,9 @@ def evaluate_run(
         :mod:`.metrics`).
     max_sym_disc_step : float
         Discretization of continuous symmetries (BOP: 0.01).
+    min_visib : float
+        GT instances with ``visib_fract`` (``scene_gt_info.json``) below this are not targets
+        (BOP: 0.1); without ``scene_gt_info.json`` every instance is one.
     log : callable, optional
         Progress messages (one string per frame).
 
@@ -390,9 +394,11 @@ def evaluate_run(
         if sid not in cache:
             cams = read_scene_camera(sdir / "scene_camera.json")
             gt_all = read_scene_gt(sdir / "scene_gt.json")
+            info_path = sdir / "scene_gt_info.json"
+            info = read_scene_gt_info(info_path) if info_path.is_file() else {}
             first = cams[min(cams)].K if cams else np.eye(3)
-            cache[sid] = (cams, gt_all, _image_width(sdir, first))
-        cams, gt_all, width = cache[sid]
+            cache[sid] = (cams, gt_all, info, _image_width(sdir, first))
+        cams, gt_all, gt_info, width = cache[sid]
         if iid not in gt_all or iid not in cams:
             raise InputError(
                 f"image {iid} of the run has no ground truth / camera",
@@ -404,7 +410,9 @@ def evaluate_run(
         depth = None
         depth_loaded = False
         for oid in objs:
-            gts = [(gi, g) for gi, g in enumerate(gt_all[iid]) if g.obj_id == oid]
+            visib = [float(e.get("visib_fract", 1.0)) for e in gt_info.get(iid, [])]
+            gts = [(gi, g) for gi, g in enumerate(gt_all[iid]) if g.obj_id == oid
+                   and (gi >= len(visib) or visib[gi] >= min_visib)]  # fmt: skip
             if not gts:
                 continue
             mdl = model[oid]
@@ -505,6 +513,7 @@ def evaluate_run(
             "baselines": bool(baselines),
             "samples": int(n_samples),
             "seed": int(seed),
+            "min_visib": float(min_visib),
             "max_points": int(max_points),
             "max_sym_disc_step": float(max_sym_disc_step),
             "objects": objs,
