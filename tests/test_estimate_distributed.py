@@ -248,9 +248,9 @@ def test_killed_worker_frames_retried_elsewhere_each_written_once(
         commits: list[tuple[int, int]] = []
         real_commit = run_mod.commit_frame
 
-        def counting_commit(out, rec):
+        def counting_commit(out, rec, debug=False):
             commits.append((rec["scene_id"], rec["im_id"]))
-            return real_commit(out, rec)
+            return real_commit(out, rec, debug)
 
         monkeypatch.setattr(run_mod, "commit_frame", counting_commit)
         out, logs = tmp_path / "out", tmp_path / "log"

@@ -437,13 +437,14 @@ def compute_frame(job: FrameJob) -> dict:
     return rec
 
 
-def commit_frame(out: Path, rec: dict) -> dict:
+def commit_frame(out: Path, rec: dict, debug: bool = False) -> dict:
     """Write a done record's files as ``OUT/frames/SSSSSS_IIIIII`` atomically; never raises.
 
     The files go into a hidden temporary folder beside the final one (``done.json`` last),
     which is then renamed into place: a frame folder exists complete or not at all. A frame
     folder that already has ``done.json`` is never replaced (the record is returned as done
-    without writing). Returns the record without ``files`` (failed if writing failed).
+    without writing). Returns the record without ``files`` (failed if writing failed; with
+    the traceback when ``debug``).
     """
     files = rec.pop("files", None)
     if rec.get("status") != "done" or files is None:
@@ -465,7 +466,7 @@ def commit_frame(out: Path, rec: dict) -> dict:
         os.replace(tmp, final)
         tmp = None
     except Exception as exc:
-        _failed(rec, exc)
+        _failed(rec, exc, debug)
     finally:
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -474,7 +475,7 @@ def commit_frame(out: Path, rec: dict) -> dict:
 
 def process_frame(job: FrameJob) -> dict:
     """Estimate and write one frame (:func:`compute_frame` then :func:`commit_frame`)."""
-    return commit_frame(Path(_STATE["out"]), compute_frame(job))
+    return commit_frame(Path(_STATE["out"]), compute_frame(job), bool(_STATE.get("debug")))
 
 
 # ---------------------------------------------------------------------- executors
@@ -854,7 +855,7 @@ def run_estimate(opts: RunOptions, estimator: Estimator | None = None) -> RunSum
     bar = tqdm(total=len(todo), desc="estimate", unit="frame", disable=not opts.progress)
     try:
         for j, rec in executor.results(todo):
-            rec = commit_frame(out, rec)  # results are written here, in this process
+            rec = commit_frame(out, rec, opts.debug)  # every frame is written by this process
             records[(j.scene_id, j.im_id)] = rec
             bar.update(1)
             if rec["status"] == "failed" and not opts.keep_going and not stopping:
@@ -864,7 +865,7 @@ def run_estimate(opts: RunOptions, estimator: Estimator | None = None) -> RunSum
         bar.close()
         executor.close()
     stop = None
-    if stopping:  # the first failed frame in id order (frames in flight still finished)
+    if stopping:  # the first failed frame in id order (frames in flight may have finished)
         stop = min((r for r in records.values() if r["status"] == "failed"),
                    key=lambda r: (r["scene_id"], r["im_id"]))  # fmt: skip
     doc = _write_run_files(out, opts, records, skipped, len(jobs), est_cfg, frame_cfg,
