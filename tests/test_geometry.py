@@ -84,3 +84,17 @@ def test_gibbs_matrix_matches_chart(rng):
     x = rng.standard_normal((10, 3))
     R = g.gibbs_to_matrix(x)
     assert np.abs(R - g.quat_to_matrix(g.from_chart(np.array([1.0, 0, 0, 0]), x))).max() < 1e-12
+
+
+def test_logsumexp_matches_scipy_including_infinities():
+    from scipy.special import logsumexp as ref
+
+    from mpgpose.linalg import logsumexp
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(5, 7)) * 300
+    a[1] = -np.inf
+    a[2, 3] = -np.inf
+    for axis in (None, 0, 1, -1):
+        np.testing.assert_allclose(logsumexp(a, axis=axis), ref(a, axis=axis), rtol=1e-13)
+    assert logsumexp(np.array([])) == -np.inf

@@ -21,11 +21,11 @@ For every pair of components ``(i, j)`` (all pairs at once, batch-first):
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import logsumexp
 
 from .. import linalg as la
 from ..errors import ValidationError
 from ..geometry import chart_change, chart_change_jacobian, to_chart
+from ..linalg import logsumexp
 from .mixture import LOG_PI2, MPG, Box
 from .normalization import log_normalizer
 from .recenter import recenter_arrays

@@ -19,10 +19,10 @@ import copy
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.special import logsumexp
 
 from ..errors import ValidationError
 from ..geometry import to_chart
+from ..linalg import logsumexp
 from .normalization import log_normalizer
 
 LOG_PI2 = float(np.log(np.pi**2))

@@ -26,9 +26,8 @@ import os
 
 import numpy as np
 from scipy import integrate
-from scipy.special import logsumexp
 
-from ..linalg import cross
+from ..linalg import cross, logsumexp
 
 _ACTIVE: tuple[np.ndarray, np.ndarray] | None = None
 _ACTIVE_NAME: str | None = None
