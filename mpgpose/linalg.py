@@ -1,18 +1,29 @@
 """Batched small dense linear algebra (n ≤ 6) vectorized over the batch axis.
 
-``numpy.linalg`` calls LAPACK once per matrix, which dominates the cost of thousands of 6×6
-problems; these routines loop over the (at most 6) matrix columns instead and operate on whole
-batches at once. Inputs are ``(P, n, n)`` symmetric positive-definite where stated.
+Inputs are ``(P, n, n)`` symmetric positive-definite where stated. :func:`cholesky` uses
+LAPACK (``numpy.linalg``) and falls back on a column loop over the whole batch, which gives NaN
+rows for matrices that are not positive definite instead of failing the batch. The triangular
+solves use ``numpy.linalg.solve`` for small batches (its per-call overhead is lowest there)
+and a column loop over the batch for large ones (one LAPACK call per matrix dominates there).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+_SMALL_BATCH = 256  # below this, numpy.linalg.solve beats the column loop (benchmarked)
+
 
 def cholesky(A: np.ndarray) -> np.ndarray:
     """Lower Cholesky factors of SPD matrices ``(P,n,n)``; NaN rows where not positive definite."""
     A = np.asarray(A, dtype=float)
+    try:
+        return np.linalg.cholesky(A)
+    except np.linalg.LinAlgError:  # some matrix is not PD: factor column by column, NaN there
+        return _cholesky_columns(A)
+
+
+def _cholesky_columns(A: np.ndarray) -> np.ndarray:
     n = A.shape[-1]
     L = np.zeros_like(A)
     for j in range(n):
@@ -31,6 +42,12 @@ def solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Solve ``L X = B`` for lower-triangular ``L (P,n,n)``, ``B (P,n)`` or ``(P,n,m)``."""
     vec = B.ndim == 2
     B = B[..., None] if vec else B
+    if L.shape[0] < _SMALL_BATCH and np.all(np.isfinite(L)):
+        try:
+            X = np.linalg.solve(L, np.broadcast_to(B, L.shape[:-1] + (B.shape[-1],)))
+            return X[..., 0] if vec else X
+        except np.linalg.LinAlgError:  # a zero pivot: the loop below gives inf/NaN there
+            pass
     n = L.shape[-1]
     X = np.empty(np.broadcast_shapes(B.shape, L.shape[:-1] + (B.shape[-1],)))
     for i in range(n):
@@ -42,6 +59,13 @@ def solve_upper_t(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Solve ``Lᵀ X = B`` for lower-triangular ``L``."""
     vec = B.ndim == 2
     B = B[..., None] if vec else B
+    if L.shape[0] < _SMALL_BATCH and np.all(np.isfinite(L)):
+        LT = np.swapaxes(L, -1, -2)
+        try:
+            X = np.linalg.solve(LT, np.broadcast_to(B, L.shape[:-1] + (B.shape[-1],)))
+            return X[..., 0] if vec else X
+        except np.linalg.LinAlgError:  # a zero pivot: the loop below gives inf/NaN there
+            pass
     n = L.shape[-1]
     X = np.empty(np.broadcast_shapes(B.shape, L.shape[:-1] + (B.shape[-1],)))
     for i in range(n - 1, -1, -1):

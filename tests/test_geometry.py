@@ -98,3 +98,25 @@ def test_logsumexp_matches_scipy_including_infinities():
     for axis in (None, 0, 1, -1):
         np.testing.assert_allclose(logsumexp(a, axis=axis), ref(a, axis=axis), rtol=1e-13)
     assert logsumexp(np.array([])) == -np.inf
+
+
+@pytest.mark.parametrize("P", [5, 300])
+def test_batched_cholesky_and_solves_match_numpy(P):
+    from mpgpose.linalg import cho_solve, cholesky, solve_lower, solve_upper_t
+
+    rng = np.random.default_rng(P)
+    A = rng.normal(size=(P, 6, 6))
+    A = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(6)
+    B = rng.normal(size=(P, 6))
+    L = cholesky(A)
+    np.testing.assert_allclose(L, np.linalg.cholesky(A), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("pij,pj->pi", L, solve_lower(L, B)), B, atol=1e-9)
+    y = solve_upper_t(L, B)
+    np.testing.assert_allclose(np.einsum("pji,pj->pi", L, y), B, atol=1e-9)
+    np.testing.assert_allclose(cho_solve(L, B), np.linalg.solve(A, B[..., None])[..., 0],
+                               rtol=1e-8, atol=1e-9)  # fmt: skip
+    # one matrix not positive definite: NaN there, the others still factored
+    A[1] = -np.eye(6)
+    L = cholesky(A)
+    assert np.isnan(L[1]).any() and np.isfinite(L[0]).all()
+    np.testing.assert_allclose(L[0], np.linalg.cholesky(A[0]), rtol=1e-10, atol=1e-12)
