@@ -111,6 +111,8 @@ oriented_normal_radius_vox: 1.5  # scene normals: PCA over this many voxels (ful
 oriented_min_points: 10          # fewer scene oriented points in the region: no features
 oriented_ppf_angle_deg: 12.0     # point-pair feature angle bins (distance bins = one voxel)
 oriented_ppf_alpha_bins: 30      # bins of the rotation about the normal in the voting
+oriented_ppf_max_per_bin: 256    # model pairs kept per PPF bin (flat faces fill a few bins; 64 lost
+                                 # the eggbox on the LM-O frame, unlimited made voting 10x slower)
 oriented_ref_step: 3             # every n-th scene point is a voting reference point
 oriented_peaks: 2                # pose hypotheses per reference point
 oriented_fpfh_knn: 0             # > 0: a reference point votes only for its k nearest model points
@@ -123,12 +125,14 @@ oriented_assoc_tol_m: 0.01       # scene point matched to the nearest model poin
 oriented_assoc_normal_deg: 45.0  # ... whose normal agrees within this
 oriented_point_sd_m: 0.003       # floor of the point sd along the normal (sensor noise, bias, mesh)
 oriented_tangent_sd_frac: 0.5    # point sd across the normal = this x voxel (which model point)
-oriented_normal_sd_deg: 10.0     # tilt sd of a measured normal
+oriented_normal_sd_deg: 20.0     # tilt sd of a measured normal (PCA normals near silhouettes are biased;
+                                 # 10 pulled the fused rotation off the ICP fit, 40 split the rings)
 oriented_ring: 12                # components of a single point's ring about its normal
 oriented_ring_sd_frac: 0.5       # their rotation sd about the normal = this x spacing (overlap)
 oriented_pairs: 4                # pairs of matched points fused first (rotation pinned)
 oriented_p_wrong: 0.25           # weight of each oriented-point feature's uniform component
-oriented_max_features: 40        # features per object (pairs + rings, spread by farthest points)
+oriented_max_features: 120       # features per object (pairs + rings, spread by farthest points;
+                                 # 40 -> 120 brings the fused mode closer to the ICP fit, +0.5 s)
 
 max_features: 60            # fuse at most this many matches (most distinctive = lowest ratio first)
 min_features: 8             # never stop before this many

@@ -44,21 +44,24 @@ class ShapeFeatures:
 
 
 def shape_features(
-    model, voxel_frac: float, fpfh_radius_frac: float, ppf_angle_deg: float
-) -> ShapeFeatures:
+    model, voxel_frac: float, fpfh_radius_frac: float, ppf_angle_deg: float,
+    ppf_max_per_bin: int = 256,
+) -> ShapeFeatures:  # fmt: skip
     """The (cached) :class:`ShapeFeatures` of ``model`` (an ObjectModel).
 
     ``voxel = voxel_frac × diameter``, FPFH radius ``fpfh_radius_frac × diameter``, PPF angle
-    quantization ``ppf_angle_deg``; the PPF distance step is the voxel.
+    quantization ``ppf_angle_deg``; the PPF distance step is the voxel; at most
+    ``ppf_max_per_bin`` pairs per PPF bin.
     """
-    key = (float(voxel_frac), float(fpfh_radius_frac), float(ppf_angle_deg))
+    key = (float(voxel_frac), float(fpfh_radius_frac), float(ppf_angle_deg), int(ppf_max_per_bin))
     cache = model.__dict__.setdefault("_shape_features", {})
     if key not in cache:
         d = float(model.info.diameter)
         voxel = voxel_frac * d
         v, f = model.mesh.vertices, model.mesh.faces
         coarse = model_oriented_points(v, f, voxel, fpfh_radius_frac * d)
-        ppf = build_ppf_model(coarse.points, coarse.normals, voxel, np.deg2rad(ppf_angle_deg))
+        ppf = build_ppf_model(coarse.points, coarse.normals, voxel, np.deg2rad(ppf_angle_deg),
+                              ppf_max_per_bin)  # fmt: skip
         dense = model_oriented_points(v, f, voxel / 4, None, n_samples=80_000)
         cache[key] = ShapeFeatures(coarse, ppf, dense, voxel)
     return cache[key]

@@ -237,22 +237,33 @@ def _quantize(F: np.ndarray, dist_step: float, angle_step: float) -> np.ndarray:
 
 
 def build_ppf_model(
-    points: np.ndarray, normals: np.ndarray, dist_step: float, angle_step: float
-) -> PPFModel:
-    """All ordered pairs ``(i, j), i ≠ j`` of the model points, hashed (Drost et al. 2010)."""
+    points: np.ndarray, normals: np.ndarray, dist_step: float, angle_step: float,
+    max_per_bin: int = 256,
+) -> PPFModel:  # fmt: skip
+    """All ordered pairs ``(i, j), i ≠ j`` of the model points, hashed (Drost et al. 2010).
+
+    Bins holding more than ``max_per_bin`` pairs (flat faces put thousands of pairs into the
+    same few bins) keep an evenly strided, deterministic subset of that many: their votes carry
+    little information per pair and would dominate the voting time.
+    """
     M = len(points)
     R_g = align_to_x(normals)
     i, j = np.nonzero(~np.eye(M, dtype=bool))
     F, alpha = pair_features(points[i], normals[i], points[j], normals[j], R_g[i])
     keys = _quantize(F, dist_step, angle_step)
     order = np.argsort(keys, kind="stable")
-    return PPFModel(points, normals, R_g, keys[order], i[order], alpha[order], dist_step,
+    keys, i, alpha = keys[order], i[order], alpha[order]
+    _, start, count = np.unique(keys, return_index=True, return_counts=True)
+    rank = np.arange(len(keys)) - np.repeat(start, count)
+    stride = np.repeat(np.maximum(1, -(-count // int(max_per_bin))), count)
+    keep = (rank % stride == 0) & (rank // stride < max_per_bin)
+    return PPFModel(points, normals, R_g, keys[keep], i[keep], alpha[keep], dist_step,
                     angle_step, float(F[:, 0].max()))  # fmt: skip
 
 
 def ppf_vote(
     model: PPFModel, scene: OrientedPoints, ref_idx: np.ndarray, n_alpha: int = 30,
-    allowed: np.ndarray | None = None, peaks: int = 1,
+    allowed: np.ndarray | None = None, peaks: int = 1, chunk: int = 32,
 ) -> dict:  # fmt: skip
     """Pose hypotheses ``T_cam_obj`` by point-pair voting from the scene reference points.
 
@@ -273,6 +284,8 @@ def ppf_vote(
         Model points a reference point may vote for (e.g. from descriptor matching).
     peaks : int
         Hypotheses per reference point.
+    chunk : int
+        Reference points voted at once (bounds the memory of the vote arrays).
 
     Returns
     -------
@@ -284,36 +297,42 @@ def ppf_vote(
     S = scene.points
     tree = cKDTree(S)
     nb = tree.query_ball_point(S[ref_idx], model.max_dist)
-    lens = np.array([len(x) for x in nb])
-    ri = np.repeat(np.arange(len(ref_idx)), lens)
-    sj = np.concatenate([np.asarray(x, int) for x in nb]) if len(nb) else np.zeros(0, int)
-    si = ref_idx[ri]
-    keep = si != sj
-    ri, si, sj = ri[keep], si[keep], sj[keep]
     Rs = align_to_x(scene.normals[ref_idx])
-    F, alpha_s = pair_features(S[si], scene.normals[si], S[sj], scene.normals[sj], Rs[ri])
-    keys = _quantize(F, model.dist_step, model.angle_step)
-    lo = np.searchsorted(model.keys, keys, "left")
-    hi = np.searchsorted(model.keys, keys, "right")
-    cnt = hi - lo
-    owner = np.repeat(np.arange(len(keys), dtype=np.int32), cnt)
-    e = np.arange(int(cnt.sum()), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt - lo, cnt)
-    mref = model.ref[e]
-    if allowed is not None:
-        ok = allowed[ri[owner], mref]
-        owner, e, mref = owner[ok], e[ok], mref[ok]
-    # α = α_m − α_s, binned over [-π, π): bin = floor((α + π) n_alpha / 2π) mod n_alpha
     scale = n_alpha / (2 * np.pi)
-    a_s = ((np.pi - alpha_s) * scale).astype(np.float32)
     a_m = (model.alpha * scale).astype(np.float32)
-    abin = np.floor(a_m[e] + a_s[owner]).astype(np.int64) % n_alpha
-    base = ri.astype(np.int64) * (M * n_alpha)
-    acc = np.bincount(base[owner] + mref * n_alpha + abin, minlength=len(ref_idx) * M * n_alpha)
-    acc = acc.reshape(len(ref_idx), M * n_alpha)
-    top = np.argsort(-acc, axis=1, kind="stable")[:, :peaks]
+    tops, votes_l = [], []
+    for c0 in range(0, len(ref_idx), chunk):  # chunks of reference points bound the memory
+        rc = np.arange(c0, min(c0 + chunk, len(ref_idx)))
+        lens = np.array([len(nb[r]) for r in rc], int)
+        ri = np.repeat(rc, lens)
+        sj = np.concatenate([np.asarray(nb[r], int) for r in rc])
+        si = ref_idx[ri]
+        keep = si != sj
+        ri, si, sj = ri[keep], si[keep], sj[keep]
+        F, alpha_s = pair_features(S[si], scene.normals[si], S[sj], scene.normals[sj], Rs[ri])
+        keys = _quantize(F, model.dist_step, model.angle_step)
+        lo = np.searchsorted(model.keys, keys, "left")
+        cnt = np.searchsorted(model.keys, keys, "right") - lo
+        owner = np.repeat(np.arange(len(keys), dtype=np.int32), cnt)
+        e = np.arange(int(cnt.sum()), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt - lo, cnt)
+        mref = model.ref[e]
+        if allowed is not None:
+            ok = allowed[ri[owner], mref]
+            owner, e, mref = owner[ok], e[ok], mref[ok]
+        # α = α_m − α_s binned over [-π, π): bin = floor((α + π) n_alpha / 2π) mod n_alpha
+        a_s = ((np.pi - alpha_s) * scale).astype(np.float32)
+        abin = np.floor(a_m[e] + a_s[owner]).astype(np.int64) % n_alpha
+        base = (ri - c0).astype(np.int64) * (M * n_alpha)
+        acc = np.bincount(base[owner] + mref * n_alpha + abin, minlength=len(rc) * M * n_alpha)
+        acc = acc.reshape(len(rc), M * n_alpha)
+        top = np.argpartition(-acc, peaks - 1, axis=1)[:, :peaks]
+        v = np.take_along_axis(acc, top, axis=1)
+        o = np.argsort(-v, axis=1, kind="stable")
+        tops.append(np.take_along_axis(top, o, axis=1))
+        votes_l.append(np.take_along_axis(v, o, axis=1))
     r_h = np.repeat(np.arange(len(ref_idx)), peaks)
-    flat = top.reshape(-1)
-    votes = acc[r_h, flat]
+    flat = np.concatenate(tops).reshape(-1)
+    votes = np.concatenate(votes_l).reshape(-1)
     m_h, a_h = flat // n_alpha, flat % n_alpha
     alpha_h = -np.pi + (a_h + 0.5) * 2 * np.pi / n_alpha
     ca, sa = np.cos(alpha_h), np.sin(alpha_h)

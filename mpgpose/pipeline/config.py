@@ -81,6 +81,7 @@ class EstimateConfig:
     oriented_min_points: int = 10
     oriented_ppf_angle_deg: float = 12.0
     oriented_ppf_alpha_bins: int = 30
+    oriented_ppf_max_per_bin: int = 256
     oriented_ref_step: int = 3
     oriented_peaks: int = 2
     oriented_fpfh_knn: int = 0
@@ -92,12 +93,12 @@ class EstimateConfig:
     oriented_assoc_normal_deg: float = 45.0
     oriented_point_sd_m: float = 0.003
     oriented_tangent_sd_frac: float = 0.5
-    oriented_normal_sd_deg: float = 10.0
+    oriented_normal_sd_deg: float = 20.0
     oriented_ring: int = 12
     oriented_ring_sd_frac: float = 0.5
     oriented_pairs: int = 4
     oriented_p_wrong: float = 0.25
-    oriented_max_features: int = 40
+    oriented_max_features: int = 120
     # forward reasoning
     max_features: int = 60
     min_features: int = 8

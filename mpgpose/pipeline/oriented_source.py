@@ -96,7 +96,7 @@ def hypothesis_search(frame: Frame, model, cfg: EstimateConfig, region) -> dict 
     ``n_hypotheses`` and the alternatives ``alt_R, alt_t, alt_score`` of the refined set.
     """
     sf = shape_features(model, cfg.oriented_voxel_frac, cfg.oriented_fpfh_radius_frac,
-                        cfg.oriented_ppf_angle_deg)  # fmt: skip
+                        cfg.oriented_ppf_angle_deg, cfg.oriented_ppf_max_per_bin)  # fmt: skip
     d = float(model.info.diameter)
     vox = sf.voxel
     scene = scene_oriented_points(frame.depth, frame.K, region, vox,
