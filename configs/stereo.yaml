@@ -19,3 +19,6 @@ stereo:
   sigma_d: 0.25             # disparity sd floor sigma_d0 (px)
   lr_gain: 1.0              # sigma_d^2 = sigma_d0^2 + (lr_gain * |d_left - d_right|)^2
   pad_border: true          # pad by the search range so border columns get disparities too
+  refine_iterations: 2      # Gauss-Newton sub-pixel refinement steps after SGBM (0 = off): removes
+                            # the pull towards integer disparities that biases local plane fits
+  refine_radius: 3          # refinement window (2r+1)^2 (px)

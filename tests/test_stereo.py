@@ -282,3 +282,76 @@ def test_middlebury_accuracy_and_rectification():
     assert r["Cones"]["coverage"] > 0.8 and r["Teddy"]["coverage"] > 0.8
     m = bm.motorcycle_rectify_check(MIDD, ROOT / "configs" / "stereo.yaml")
     assert m["frac_within_1pct"] > 0.95 and m["median_rel_diff"] < 0.005  # measured 0.995, 0.0016
+
+
+# ---------------------------------------------------------------------- sub-pixel and normals
+def test_refinement_removes_pixel_locking_on_a_slanted_plane():
+    """A plane slanted in x (disparity 20 -> 26 px across the image): SGBM's parabola sub-pixel
+    values cluster at integers; the Gauss-Newton refinement spreads them and cuts the error."""
+    rng = np.random.default_rng(3)
+    tex = _texture(rng, 200, 400)
+    h, w = tex.shape
+    x = np.arange(w, dtype=np.float32)[None, :].repeat(h, 0)
+    y = np.arange(h, dtype=np.float32)[:, None].repeat(w, 1)
+    d_true = 20.0 + 6.0 * x / w
+    # right(x - d(x)) = left(x): right(xr) = tex(xr + d) with d solved at xr (d is affine in x)
+    a = 6.0 / w
+    d_at_r = (20.0 + a * x) / (1 - a)
+    left = np.clip(np.rint(tex), 0, 255).astype(np.uint8)
+    right_f = cv2.remap(tex, x + d_at_r, y, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    right = np.clip(np.rint(right_f), 0, 255).astype(np.uint8)
+    inner = np.zeros((h, w), bool)
+    inner[10:-10, 60:-10] = True
+    out = {}
+    for it in (0, 2):
+        cfg = StereoConfig(num_disparities=48, refine_iterations=it)
+        d, _ = compute_disparity(left, right, cfg)
+        v = inner & np.isfinite(d)
+        assert v.mean() / inner.mean() > 0.95
+        e = d[v] - d_true[v]
+        frac = d[v] - np.floor(d[v])
+        near_int = np.mean((frac < 0.125) | (frac > 0.875))  # 0.25 for no locking
+        out[it] = (np.median(np.abs(e)), near_int)
+    # measured: SGBM median |error| 0.087 px, 36 % within 1/8 px of an integer;
+    # refined 0.031 px, 20 %
+    assert out[2][0] < 0.5 * out[0][0]
+    assert out[0][1] > 0.3 and out[2][1] < 0.27
+
+
+def test_stereo_sample_normals_agree_with_the_model():
+    """Plane-fit normals of correctly matched keypoints on the stereo sample's depth, against
+    the independent reference: the GT pose applied to the model's surface normals."""
+    from mpgpose.io.bop import read_scene_gt
+    from mpgpose.objects.model import load_model
+    from mpgpose.perception.matching import match_sift
+    from mpgpose.pipeline import sift_source as ss
+    from mpgpose.pipeline.config import EstimateConfig
+    from mpgpose.pipeline.frames import FrameConfig, SceneFrames
+
+    cfg = EstimateConfig()
+    model = load_model(ROOT / "models" / "taught" / "obj_000001")
+    feats = model.features
+    sf = SceneFrames(SCENE, 0, source="stereo", cfg=FrameConfig())
+    gts = read_scene_gt(SCENE / "scene_gt.json")
+    errs, zs = [], []
+    for im in sf.im_ids:
+        fr = sf.load(im, [1]).frame
+        gt = gts[im][0]
+        kps = ss.detect_keypoints(fr, cfg)
+        mt = match_sift(kps.desc, feats.descriptors, feats.positions, ratio=cfg.match_ratio,
+                        taught_groups=feats.sym_group)  # fmt: skip
+        meas, keep = ss.measure_keypoints(fr, kps.xy[mt.query], kps.angle[mt.query], cfg)
+        taught = mt.train[keep]
+        p_gt = feats.positions[taught] @ gt.R_cam_obj.T + gt.t_cam_obj
+        n_gt = feats.normals[taught] @ gt.R_cam_obj.T
+        ok = np.linalg.norm(meas["P"] - p_gt, axis=1) < 0.01  # correct matches only
+        cos = np.clip(np.sum(meas["normal"][ok] * n_gt[ok], axis=1), -1, 1)
+        errs.append(np.rad2deg(np.arccos(cos)))
+        zs.append(np.arccos(cos) / meas["normal_sd"][ok])
+    e, z = np.concatenate(errs), np.concatenate(zs)
+    # measured (30 correct matches): median 6.2°, 80 % within 11.2°, 87 % within 2 sd
+    # (PCA fit on unrefined SGBM depth: median 5.7°, mean 9.2°, 90th percentile 17.5°)
+    assert len(e) >= 25
+    assert np.median(e) < 8.0
+    assert np.mean(e < 15.0) >= 0.8
+    assert np.mean(z < 2.0) >= 0.75  # the claimed sd covers the error

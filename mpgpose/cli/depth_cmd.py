@@ -152,6 +152,11 @@ def depth_cmd(
     pad_border: bool = typer.Option(
         None, "--pad-border/--no-pad-border", help="Pad by the search range so border columns "
         "get disparities too (default on)."),
+    refine_iterations: int = typer.Option(
+        None, "--refine-iterations", help="Gauss-Newton sub-pixel refinement steps after SGBM, "
+        "0 off (default 2)."),
+    refine_radius: int = typer.Option(
+        None, "--refine-radius", help="Refinement window half side, px (default 3)."),
     alpha: float = typer.Option(
         0.0, "--alpha", help="Raw pairs: rectification free scaling, 0 = valid pixels only, 1 = "
         "all pixels."),
