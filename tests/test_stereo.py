@@ -276,12 +276,12 @@ def test_middlebury_accuracy_and_rectification():
     bm = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bm)
     r = bm.evaluate_gt_sets(MIDD, ROOT / "configs" / "stereo.yaml")
-    # measured (docs/stereo.md): Cones bad2 0.169 / valid 0.039, Teddy 0.185 / 0.051
+    # measured (docs/stereo.md): Cones bad2 0.169 / valid 0.039, Teddy 0.186 / 0.051
     assert r["Cones"]["bad2_valid"] < 0.06 and r["Teddy"]["bad2_valid"] < 0.075
     assert r["Cones"]["bad2"] < 0.22 and r["Teddy"]["bad2"] < 0.24
     assert r["Cones"]["coverage"] > 0.8 and r["Teddy"]["coverage"] > 0.8
     m = bm.motorcycle_rectify_check(MIDD, ROOT / "configs" / "stereo.yaml")
-    assert m["frac_within_1pct"] > 0.95 and m["median_rel_diff"] < 0.005  # measured 0.995, 0.0016
+    assert m["frac_within_1pct"] > 0.95 and m["median_rel_diff"] < 0.005  # measured 0.990, 0.0015
 
 
 # ---------------------------------------------------------------------- sub-pixel and normals
