@@ -355,3 +355,33 @@ def test_stereo_sample_normals_agree_with_the_model():
     assert np.median(e) < 8.0
     assert np.mean(e < 15.0) >= 0.8
     assert np.mean(z < 2.0) >= 0.75  # the claimed sd covers the error
+
+
+def test_plane_normals_exact_on_a_plane_and_robust_to_speckles():
+    """The inverse-depth fit recovers a tilted plane's normal (exact without noise), its sd
+    covers the error under noise, and a few outlying pixels do not tilt it."""
+    from mpgpose.pipeline.sift_source import plane_normals
+
+    K = np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])
+    n_true = np.array([0.3, -0.4, -1.0])
+    n_true /= np.linalg.norm(n_true)
+    h = n_true @ np.array([0.05, 0.02, 0.8])  # plane n·X = h through (0.05, 0.02, 0.8)
+    v, u = np.mgrid[0:480, 0:640].astype(float)
+    ray = np.stack([(u - 319.5) / 600, (v - 239.5) / 600, np.ones_like(u)], -1)
+    depth = h / (ray @ n_true)
+    uv = np.array([[200.0, 150.0], [320.0, 240.0], [450.0, 300.0]])
+    z = depth[uv[:, 1].astype(int), uv[:, 0].astype(int)]
+    gate = np.full(3, 0.03)
+    sd = np.full_like(depth, 0.001)
+    rng = np.random.default_rng(0)
+    for noise, tol in [(0.0, 1e-6), (0.001, None)]:
+        dn = depth + noise * rng.standard_normal(depth.shape)
+        dn[::7, ::5] += 0.02 * (noise > 0)  # speckles (within the gate)
+        n, s, frac = plane_normals(dn, sd, K, uv, z, gate, 6, 2)
+        n = np.where((n @ n_true < 0)[:, None], -n, n)
+        err = np.arccos(np.clip(n @ n_true, -1, 1))
+        assert np.all(frac == 1.0)
+        if tol is not None:
+            assert np.all(err < tol)
+        else:
+            assert np.all(err < 3 * s) and np.all(np.rad2deg(err) < 3.0)
