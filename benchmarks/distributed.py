@@ -1,16 +1,19 @@
 """Dask benchmark of ``mpgpose estimate``: frames per second with 1 and 2 Dask workers against
 the local process pool (``--workers 1/2``) on the same frames, in the same process run.
 
-Run: ``.venv/bin/python benchmarks/distributed.py [--frames 24] [--repeats 3]
+Run: ``.venv/bin/python benchmarks/distributed.py [--frames 24] [--repeats 4]
 [--work out/bench_distributed]`` (output also written to ``benchmarks/distributed_latest.txt``).
 
 1. ``mpgpose synth`` renders N RGB-D frames of the salt box once (``configs/synth_samples.yaml``,
    seed 101; skipped when ``WORK/scene`` exists, whose first N frames are then used; not timed);
 2. two ``LocalCluster`` s (1 and 2 worker processes, one thread each, loopback) are started
-   (start-up reported, not timed); one cold Dask run on each (workers load the models on their
-   first task); then ``--repeats`` rounds, each ``run_estimate`` on the N frames into a fresh
-   folder: local ``--workers 1`` (this process), Dask 1 worker (warm: models cached), local
-   ``--workers 2`` (spawned pool, each process loads the models), Dask 2 workers (warm);
+   (start-up reported, not timed); after an untimed local run (page cache, imports), one cold
+   Dask run on each (workers load the models on their first task); then ``--repeats`` rounds,
+   each ``run_estimate`` on the N frames into a fresh folder: local ``--workers 1`` (this
+   process), Dask 1 worker (warm: models cached), local ``--workers 2`` (spawned pool, each
+   process loads the models), Dask 2 workers (warm); then the same rounds with an estimator
+   that finds nothing (frames are still loaded and ``done.json`` written): the framework's own
+   cost per task, pool against Dask;
 3. prints, from the best run of each, frames per second, Dask/pool ratios and the overhead per
    task ``(t_dask - t_pool) / frames`` for the same worker count.
 """
@@ -38,14 +41,23 @@ def cli(*args) -> None:
                    check=True)  # fmt: skip
 
 
-def timed_run(scene: Path, out: Path, **kw) -> float:
+def noop_estimate(frame, models, cfg, rng):
+    """An estimator that finds nothing: what is left of a run is the framework's own cost."""
+    return []
+
+
+def noop_config(path):
+    return {}
+
+
+def timed_run(scene: Path, out: Path, estimator=None, **kw) -> float:
     from mpgpose.pipeline.run import RunOptions, run_estimate
 
     shutil.rmtree(out, ignore_errors=True)
     o = RunOptions(out=out, models=[ROOT / "models/taught/obj_000001"], dataset=scene,
                    progress=False, **kw)  # fmt: skip
     t0 = time.perf_counter()
-    s = run_estimate(o)
+    s = run_estimate(o, estimator)
     dt = time.perf_counter() - t0
     c = s.doc["counts"]
     assert c["done"] == c["planned"] and c["failed"] == 0, c
@@ -55,7 +67,7 @@ def timed_run(scene: Path, out: Path, **kw) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=24, help="frames to generate and run")
-    ap.add_argument("--repeats", type=int, default=3, help="interleaved rounds (best kept)")
+    ap.add_argument("--repeats", type=int, default=4, help="interleaved rounds (best kept)")
     ap.add_argument("--work", type=Path, default=ROOT / "out" / "bench_distributed")
     ap.add_argument("--seed", type=int, default=101)
     args = ap.parse_args()
@@ -83,7 +95,7 @@ def main() -> None:
     for w in (1, 2):
         t0 = time.perf_counter()
         clusters[w] = LocalCluster(n_workers=w, processes=True, threads_per_worker=1,
-                                   host="127.0.0.1", dashboard_address=None)  # fmt: skip
+                                   host="127.0.0.1", dashboard_address=":0")  # fmt: skip
         t_start[w] = time.perf_counter() - t0
     runs: dict[str, list[float]] = {}
 
@@ -92,12 +104,20 @@ def main() -> None:
         runs.setdefault(key, []).append(timed_run(scene, out, max_frames=n, **kw))
 
     try:
+        timed_run(scene, args.work / "est_warmup", max_frames=n)  # page cache, imports: untimed
         for w in (1, 2):  # first task on each worker loads the models
             run(f"dask{w}_cold", scheduler=clusters[w].scheduler_address)
         for _ in range(args.repeats):
             for w in (1, 2):
                 run(f"pool{w}", workers=w)
                 run(f"dask{w}_warm", scheduler=clusters[w].scheduler_address)
+        from mpgpose.pipeline.run import Estimator
+
+        noop = Estimator(noop_estimate, noop_config)
+        for _ in range(args.repeats):
+            for w in (1, 2):
+                run(f"noop_pool{w}", workers=w, estimator=noop)
+                run(f"noop_dask{w}", scheduler=clusters[w].scheduler_address, estimator=noop)
     finally:
         for c in clusters.values():
             c.close()
@@ -130,6 +150,11 @@ def main() -> None:
                 f"Dask {w} {kind} / pool --workers {w}: frames/s ratio "
                 f"{fps(k) / fps(f'pool{w}'):.2f}, overhead per task {over * 1e3:+.1f} ms"
             )
+    for w in (1, 2):
+        d, q = t[f"noop_dask{w}"], t[f"noop_pool{w}"]
+        lines.append(f"framework only (estimator finding nothing; frames still loaded, done.json "
+                     f"written), {w} worker{'s' * (w > 1)}: pool {q:.2f} s, Dask {d:.2f} s, "
+                     f"overhead per task {(d - q) / n * 1e3:+.1f} ms")  # fmt: skip
     lines.append(f"speed-up 2 vs 1 workers: pool {t['pool1'] / t['pool2']:.2f}, Dask warm "
                  f"{t['dask1_warm'] / t['dask2_warm']:.2f}")  # fmt: skip
     lines.append(f"load average (1 min) at start {load0:.1f}, at end {os.getloadavg()[0]:.1f} "
