@@ -116,7 +116,7 @@ oriented_ppf_max_per_bin: 256    # model pairs kept per PPF bin (flat faces fill
 oriented_ref_step: 3             # every n-th scene point is a voting reference point
 oriented_peaks: 2                # pose hypotheses per reference point
 oriented_fpfh_knn: 0             # > 0: a reference point votes only for its k nearest model points
-                                 # in FPFH space (0 = all; FPFH on Kinect depth is too noisy to help)
+                                 # in FPFH space (0 = all; 30 or 100 gave the same LM-O result, no faster)
 oriented_support_tol_m: 0.01     # hypothesis check: model point agrees with the depth within this
 oriented_violation_weight: 2.0   # score = agreeing points - this x points the camera sees through
 oriented_refine: 8               # best hypotheses refined by point-to-plane ICP, then re-scored
