@@ -32,8 +32,6 @@ farthest-point order. ``matches`` holds one row per feature (a pair: its first p
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -157,7 +155,6 @@ def features(
     frame: Frame, model, cfg: EstimateConfig, shared: _Shared, region: np.ndarray | None
 ) -> FeatureSet:
     """Object-pose mixtures of the matched oriented points of ``model`` (module docstring)."""
-    t0 = time.perf_counter()
     hyp = hypothesis_search(frame, model, cfg, region)
     if hyp is None:
         return FeatureSet.empty()
@@ -217,8 +214,4 @@ def features(
     rows = np.concatenate([first, rings]).astype(int)
     matches = {"uv": uv[rows], "p_obj": p_obj[rows], "p_cam": P[rows],
                "kind": np.full(len(rows), KIND_ORIENTED_POINT)}  # fmt: skip
-    fs = FeatureSet(mixtures, labels, np.asarray(rank, float), matches)
-    fs.info = {"seconds": time.perf_counter() - t0, "n_scene_points": len(scene),
-               "n_hypotheses": hyp["n_hypotheses"], "n_matched": len(si),
-               "score": hyp["score"]}  # fmt: skip
-    return fs
+    return FeatureSet(mixtures, labels, np.asarray(rank, float), matches)
