@@ -47,12 +47,18 @@ box_max: [1.5, 1.5, 3.0]
 # ---------------------------------------------------------------- depth check of hypotheses
 # Before fusion, every pose hypothesis of every feature is checked against the depth image
 # (mpgpose/sensors/depth_check.py): model surface points predicted visible whose measured depth
-# lies more than depth_check_tol_m BEHIND them are violations (the camera sees through the
-# object). The hypothesis' log weight gets -depth_check_n_eff * (violation fraction).
+# lies more than max(depth_check_tol_m, 3 sd of that depth) BEHIND them are violations (the
+# camera sees through the object); within it they are consistent. The hypothesis' log weight
+# gets depth_check_n_eff * (depth_check_support * consistent fraction - violation fraction).
 depth_check: true
 depth_check_samples: 400        # model surface samples (fixed seed: reproducible)
 depth_check_tol_m: 0.015        # consistency tolerance (m); hypotheses are a few degrees off
 depth_check_n_eff: 10.0         # effective independent depth observations per hypothesis
+depth_check_support: 0.0        # weight of the consistent fraction c (depth agrees within the
+                                # tolerance): log weight += n_eff (support c - violation fraction).
+                                # 0.5 measured: 100 generated frames recall 0.896 (0: 0.906),
+                                # samples unchanged; a wrong pose on a background plane is as
+                                # "consistent" as the right one, so support does not separate them
 
 # After fusion, the dominant mode is checked the same way (its pose is sharp by then). If more
 # than verify_max_violation of the object's predicted-visible surface lies in front of the
@@ -134,6 +140,7 @@ oriented_p_wrong: 0.25           # weight of each oriented-point feature's unifo
 oriented_max_features: 120       # features per object (pairs + rings, spread by farthest points;
                                  # 40 -> 120 brings the fused mode closer to the ICP fit, +0.5 s)
 
+# ---------------------------------------------------------------- forward reasoning
 max_features: 60            # fuse at most this many matches (most distinctive = lowest ratio first)
 min_features: 8             # never stop before this many
 stop_mode_weight: 0.9       # stop when the dominant component holds this much weight ...

@@ -23,9 +23,9 @@ from ..mpg.fusion import fuse
 from ..mpg.mixture import LOG_PI2, MPG, Box
 from ..sensors.depth_check import (
     component_poses,
+    depth_agreement,
     depth_log_factor,
     surface_samples,
-    violation_fraction,
 )
 from . import edge_source, oriented_source, point_source, sift_source
 from .config import EstimateConfig
@@ -96,12 +96,14 @@ class DepthCheck:
             model.mesh.vertices, model.mesh.faces, cfg.depth_check_samples, rng
         )
         self.K, self.depth, self.tol = frame.K, frame.depth, cfg.depth_check_tol_m
+        self.depth_sd = frame.depth_sd
 
-    def violations(self, tangent: np.ndarray, mean: np.ndarray) -> np.ndarray:
-        """Violation fraction ``(K,)`` of components with these tangents/means."""
+    def fractions(self, tangent: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Violation and consistent fractions ``(K,)`` of components with these tangents/means."""
         R, t = component_poses(tangent, mean)
-        return violation_fraction(R, t, self.points, self.normals, self.K, self.depth,
-                                  self.tol)[0]  # fmt: skip
+        v, c, _ = depth_agreement(R, t, self.points, self.normals, self.K, self.depth, self.tol,
+                                  self.depth_sd)  # fmt: skip
+        return v, c
 
 
 def reweighted(m: MPG, dlog: np.ndarray) -> MPG:
@@ -112,19 +114,22 @@ def reweighted(m: MPG, dlog: np.ndarray) -> MPG:
                dict(m.meta))  # fmt: skip
 
 
-def depth_checked(mixtures: list[MPG], check: DepthCheck, n_eff: float) -> list[MPG]:
+def depth_checked(
+    mixtures: list[MPG], check: DepthCheck, n_eff: float, support: float = 0.0
+) -> list[MPG]:
     """Feature mixtures with each hypothesis reweighted by its depth consistency.
 
     All components of all features are checked in one batch; within each feature the component
-    weights change by ``exp(-n_eff v)`` and the feature's uniform (wrong-match) component keeps
-    its weight, so a feature whose hypotheses all contradict the depth becomes mostly "wrong".
+    weights change by ``exp(n_eff (support c - v))`` (consistent / violation fractions) and the
+    feature's uniform (wrong-match) component keeps its weight, so a feature whose hypotheses
+    all contradict the depth becomes mostly "wrong".
     """
     sizes = np.array([len(m) for m in mixtures])
     if sizes.sum() == 0:
         return mixtures
-    viol = check.violations(np.concatenate([m.tangent for m in mixtures]),
-                            np.concatenate([m.mean for m in mixtures]))  # fmt: skip
-    dlog = np.split(depth_log_factor(viol, n_eff), np.cumsum(sizes)[:-1])
+    viol, cons = check.fractions(np.concatenate([m.tangent for m in mixtures]),
+                                 np.concatenate([m.mean for m in mixtures]))  # fmt: skip
+    dlog = np.split(depth_log_factor(viol, n_eff, cons, support), np.cumsum(sizes)[:-1])
     return [reweighted(m, d) for m, d in zip(mixtures, dlog, strict=True)]
 
 
@@ -161,7 +166,7 @@ def verified_reasoning(
                                         [labels[i] for i in active])  # fmt: skip
         if check is None or len(post) == 0:
             return post, trace, rejected
-        viol = check.violations(post.tangent, post.mean)
+        viol, _ = check.fractions(post.tangent, post.mean)
         k = int(np.argmax(post.log_weight))
         if viol[k] <= cfg.verify_max_violation or len(rejected) >= cfg.verify_attempts:
             break
@@ -221,7 +226,8 @@ def estimate_object(
     fs.matches["K"] = frame.K
     check = DepthCheck(frame, model, cfg) if cfg.depth_check and len(fs) else None
     if check is not None:
-        fs.mixtures = depth_checked(fs.mixtures, check, cfg.depth_check_n_eff)
+        fs.mixtures = depth_checked(fs.mixtures, check, cfg.depth_check_n_eff,
+                                    cfg.depth_check_support)  # fmt: skip
     t1 = time.perf_counter()
     # the frame's shared work (e.g. SIFT detection) is charged to the first object only
     shared_s = sum(getattr(s, "seconds", 0.0) for s in shared.values()) if charge_shared else 0.0

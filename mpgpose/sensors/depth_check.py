@@ -12,10 +12,11 @@ its pixel, against its predicted depth ``z``, falls in one of three classes:
   free space the hypothesis forbids.
 
 A wrong match puts the object where the depth shows background or another object's surface
-far behind it: many violations. :func:`depth_log_factor` turns the violation fraction ``v``
-into a tempered log likelihood ratio ``-β n_eff v`` (``n_eff``: effective number of independent
-depth observations, far fewer than the pixels since neighbouring pixels' errors are
-correlated); forward reasoning adds it to each hypothesis' log weight before fusion.
+far behind it: many violations; a hypothesis hidden behind the scene has no violations but no
+consistent points either. :func:`depth_log_factor` turns the fractions into a tempered log
+likelihood ratio ``n_eff (a c - v)`` (``n_eff``: effective number of independent depth
+observations, far fewer than the pixels since neighbouring pixels' errors are correlated);
+forward reasoning adds it to each hypothesis' log weight before fusion.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ def component_poses(tangent: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, 
     return quat_to_matrix(q), mean[:, 3:]
 
 
-def violation_fraction(
+def depth_agreement(
     R: np.ndarray,
     t: np.ndarray,
     points: np.ndarray,
@@ -71,8 +72,10 @@ def violation_fraction(
     K: np.ndarray,
     depth: np.ndarray,
     tol: float,
+    depth_sd: np.ndarray | None = None,
+    n_sd: float = 3.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Fraction of predicted-visible surface points whose measured depth lies behind them.
+    """Fractions of predicted-visible surface points that the depth contradicts / confirms.
 
     Parameters
     ----------
@@ -86,11 +89,18 @@ def violation_fraction(
         Measured depth (m), NaN where missing.
     tol : float
         Consistency tolerance ``τ`` (m).
+    depth_sd : (h,w), optional
+        Standard deviation of ``depth`` (m); where given, a point's tolerance is
+        ``max(τ, n_sd · sd)`` (stereo depth far away is much noisier than ``τ``).
+    n_sd : float
+        See ``depth_sd``.
 
     Returns
     -------
     violation : (H,) float
         Violations over the predicted-visible points with a measured depth (0 when none).
+    consistent : (H,) float
+        Points within the tolerance of the measured depth, over the same count.
     n_observed : (H,) int
         How many predicted-visible points had a measured depth.
     """
@@ -108,11 +118,34 @@ def violation_fraction(
     vi = np.clip(np.rint(np.where(vis, v, 0)).astype(int), 0, h - 1)
     d = depth[vi, ui]
     obs = vis & np.isfinite(d)
+    if depth_sd is not None:
+        sd = depth_sd[vi, ui]
+        tol = np.maximum(tol, n_sd * np.where(np.isfinite(sd), sd, 0.0))
     viol = obs & (d > z + tol)
+    cons = obs & (np.abs(d - z) <= tol)
     n_obs = obs.sum(axis=1)
-    return viol.sum(axis=1) / np.maximum(n_obs, 1), n_obs
+    den = np.maximum(n_obs, 1)
+    return viol.sum(axis=1) / den, cons.sum(axis=1) / den, n_obs
 
 
-def depth_log_factor(violation: np.ndarray, n_eff: float, beta: float = 1.0) -> np.ndarray:
-    """Tempered log likelihood ratio ``-β n_eff v`` of hypotheses with violation fraction ``v``."""
-    return -beta * n_eff * np.asarray(violation, float)
+def violation_fraction(R, t, points, normals, K, depth, tol, depth_sd=None, n_sd=3.0):
+    """``(violation, n_observed)`` of :func:`depth_agreement` (same arguments)."""
+    v, _, n = depth_agreement(R, t, points, normals, K, depth, tol, depth_sd, n_sd)
+    return v, n
+
+
+def depth_log_factor(
+    violation: np.ndarray, n_eff: float, consistent: np.ndarray | None = None,
+    support: float = 0.0,
+) -> np.ndarray:  # fmt: skip
+    """Tempered log likelihood ratio ``n_eff (a c - v)`` of hypotheses.
+
+    ``v``: violation fraction (the depth shows free space where the object should be: very
+    unlikely if the hypothesis is right); ``c``: consistent fraction (the depth shows a surface
+    where the hypothesis puts one: more likely than under "the object is elsewhere"), weighted
+    by ``a = support``. Occluded points count neither way.
+    """
+    out = -n_eff * np.asarray(violation, float)
+    if consistent is not None and support:
+        out = out + n_eff * support * np.asarray(consistent, float)
+    return out
