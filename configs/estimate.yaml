@@ -127,6 +127,10 @@ oriented_support_tol_m: 0.01     # hypothesis check: model point agrees with the
 oriented_violation_weight: 2.0   # score = agreeing points - this x points the camera sees through
 oriented_refine: 8               # best hypotheses refined by point-to-plane ICP, then re-scored
 oriented_icp_iterations: 30      # ICP iterations per stage (correspondence 0.05 d, then 0.02 d)
+oriented_hypotheses: 2           # scene points also matched under up to this many - 1 other refined
+                                 # poses (score >= frac x best, > 0.1 d apart): a mode per pose, until
+                                 # the fused evidence decides (on LM-O it always did: same modes as 1)
+oriented_alt_score_frac: 0.8     # ... the score they need, as a fraction of the best one's
 oriented_assoc_tol_m: 0.01       # scene point matched to the nearest model point within this ...
 oriented_assoc_normal_deg: 45.0  # ... whose normal agrees within this
 oriented_point_sd_m: 0.003       # floor of the point sd along the normal (sensor noise, bias, mesh)

@@ -105,6 +105,28 @@ def test_pair_pins_the_rotation_about_the_normal():
     assert lp[0] - lp[1] > 10
 
 
+def test_pair_with_two_model_hypotheses_gives_both_poses():
+    """The same measured pair explained by two model pairs (e.g. two refined poses): one
+    component per hypothesis, sharing 1 - p_wrong equally, each at its own generating pose."""
+    rng = np.random.default_rng(5)
+    R, t, p_obj, m_obj, P, n_cam = _scene(rng, 2)
+    # a second object pose explaining the same scene points: the model turned by 90 deg
+    S = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    R2, t2 = R @ S.T, t  # T2 = T ∘ S⁻¹ maps S p_obj onto the same camera points
+    cov = point_covariance(n_cam, np.full(2, 0.001), np.full(2, 0.001))
+    m = pair_mixtures(P[:1], cov[:1], n_cam[:1], P[1:], cov[1:], np.full(1, np.deg2rad(2.0)),
+                      np.stack([p_obj[0], S @ p_obj[0]]), np.stack([m_obj[0], S @ m_obj[0]]),
+                      np.stack([p_obj[1], S @ p_obj[1]]), np.full(1, 0.2), BOX,
+                      hyp_pair=np.array([0, 0]))[0]  # fmt: skip
+    assert len(m) == 2
+    assert np.allclose(m.weights, 0.4) and abs(m.uniform_weight - 0.2) < 1e-12
+    q = from_chart(m.tangent, m.mean[:, :3])
+    got = sorted(min(_qdist(qk, _wxyz(R)), _qdist(qk, _wxyz(R2))) for qk in q)
+    assert got[-1] < np.deg2rad(0.5)
+    assert _qdist(q[0], q[1]) > 0.7  # chordal 2 sin(θ/4): 0.765 for the 90 deg apart
+    assert np.allclose(m.mean[:, 3:], t2, atol=5e-4)
+
+
 def test_fused_rings_of_three_points_find_the_pose():
     """Three rings (rotation about each normal unknown) fused: the mode is the true pose."""
     rng = np.random.default_rng(3)
@@ -218,8 +240,14 @@ def test_depth_only_source_recovers_the_rendered_pose(rendered):
     # pairs take their second points from all matches; rings are the rest of the FPS choice
     assert cfg.oriented_max_features - cfg.oriented_pairs <= len(fs) <= cfg.oriented_max_features
     assert all(abs(m.uniform_weight - cfg.oriented_p_wrong) < 1e-9 for m in fs.mixtures)
-    assert [len(m) for m in fs.mixtures[: cfg.oriented_pairs]] == [1] * cfg.oriented_pairs
-    assert all(len(m) == cfg.oriented_ring for m in fs.mixtures[cfg.oriented_pairs :])
+    n_pair = [len(m) for m in fs.mixtures[: cfg.oriented_pairs]]
+    n_ring = [len(m) for m in fs.mixtures[cfg.oriented_pairs :]]
+    assert all(1 <= n <= cfg.oriented_hypotheses for n in n_pair)
+    assert all(n % cfg.oriented_ring == 0 and n // cfg.oriented_ring <= cfg.oriented_hypotheses
+               for n in n_ring)  # fmt: skip
+    # the box's shape is symmetric (half turns): the runner-up refined pose is its twin and the
+    # features carry both
+    assert max(n_pair) == 2
     assert (fs.matches["kind"] == KIND_ORIENTED_POINT).all()
     assert fs.matches["p_obj"].shape == fs.matches["p_cam"].shape == (len(fs), 3)
     # the matched model points lie where the true pose puts the scene points, up to the box's

@@ -90,6 +90,8 @@ class EstimateConfig:
     oriented_violation_weight: float = 2.0
     oriented_refine: int = 8
     oriented_icp_iterations: int = 30
+    oriented_hypotheses: int = 2
+    oriented_alt_score_frac: float = 0.8
     oriented_assoc_tol_m: float = 0.01
     oriented_assoc_normal_deg: float = 45.0
     oriented_point_sd_m: float = 0.003

@@ -151,6 +151,39 @@ def associate(
     return i, j[ok], dist[ok]
 
 
+def alternative_matches(hyp: dict, scene, sf, cfg: EstimateConfig, diameter: float,
+                        si: np.ndarray) -> list[np.ndarray]:  # fmt: skip
+    """Model matches of the scene points ``si`` under up to ``oriented_hypotheses - 1`` other
+    refined hypotheses: those scoring at least ``oriented_alt_score_frac`` × the best and
+    differing from every kept pose by more than 0.1 diameter (largest displacement of the
+    model's dense points). One ``(len(si),)`` array of dense model indices (-1: unmatched) each.
+    """
+    n_alt = int(cfg.oriented_hypotheses) - 1
+    if n_alt <= 0 or len(hyp["alt_score"]) < 2:
+        return []
+    pts = sf.dense.points[:: max(1, len(sf.dense.points) // 200)]
+    kept = [(hyp["R"], hyp["t"])]
+    out = []
+    best = hyp["score"]
+    pos = {int(k): i for i, k in enumerate(si)}
+    for h in np.argsort(-hyp["alt_score"], kind="stable"):
+        if len(out) >= n_alt or hyp["alt_score"][h] < cfg.oriented_alt_score_frac * best:
+            break
+        R, t = hyp["alt_R"][h], hyp["alt_t"][h]
+        if min(np.max(np.linalg.norm(pts @ (R - Rk).T + (t - tk), axis=1))
+               for Rk, tk in kept) <= 0.1 * diameter:  # fmt: skip
+            continue
+        kept.append((R, t))
+        a_si, a_mi, _ = associate(R, t, scene, sf.dense, cfg.oriented_assoc_tol_m,
+                                  cfg.oriented_assoc_normal_deg)  # fmt: skip
+        m = np.full(len(si), -1, int)
+        for k, j in zip(a_si, a_mi, strict=True):
+            if int(k) in pos:
+                m[pos[int(k)]] = j
+        out.append(m)
+    return out
+
+
 def features(
     frame: Frame, model, cfg: EstimateConfig, shared: _Shared, region: np.ndarray | None
 ) -> FeatureSet:
@@ -195,20 +228,34 @@ def features(
         used[b] = True
     second = np.asarray(second, int)
     rings = np.array([k for k in order if not used[k]], int)
+    # alternative hypotheses: the same scene points matched under other well-scoring poses
+    alt = alternative_matches(hyp, scene, sf, cfg, model.info.diameter, si)
+    hp, hr = np.arange(n_pairs), np.arange(len(rings))
+    p1, m1, p2 = p_obj[first], m_obj[first], p_obj[second]
+    pr, mr = p_obj[rings], m_obj[rings]
+    for a_mi in alt:  # (len(si),) model index per matched point, -1 where unmatched
+        okp = (a_mi[first] >= 0) & (a_mi[second] >= 0)
+        hp = np.concatenate([hp, np.nonzero(okp)[0]])
+        p1 = np.concatenate([p1, sf.dense.points[a_mi[first][okp]]])
+        m1 = np.concatenate([m1, sf.dense.normals[a_mi[first][okp]]])
+        p2 = np.concatenate([p2, sf.dense.points[a_mi[second][okp]]])
+        okr = a_mi[rings] >= 0
+        hr = np.concatenate([hr, np.nonzero(okr)[0]])
+        pr = np.concatenate([pr, sf.dense.points[a_mi[rings][okr]]])
+        mr = np.concatenate([mr, sf.dense.normals[a_mi[rings][okr]]])
     mixtures, labels, rank = [], [], []
     tol = cfg.oriented_assoc_tol_m
     if n_pairs:
         pw = np.full(n_pairs, cfg.oriented_p_wrong)
         mixtures += pair_mixtures(P[first], cov[first], n_cam[first], P[second], cov[second],
-                                  normal_sd[first], p_obj[first], m_obj[first], p_obj[second],
-                                  pw, box)  # fmt: skip
+                                  normal_sd[first], p1, m1, p2, pw, box, hyp_pair=hp)  # fmt: skip
         labels += [f"opair:{int(mi[a])}-{int(mi[b])}" for a, b in zip(first, second, strict=True)]
         rank += list(0.5 * np.clip(0.5 * (res[first] + res[second]) / tol, 0, 0.999))
     if len(rings):
         pw = np.full(len(rings), cfg.oriented_p_wrong)
-        mixtures += ring_mixtures(P[rings], cov[rings], n_cam[rings], normal_sd[rings],
-                                  np.arange(len(rings)), p_obj[rings], m_obj[rings], pw, box,
-                                  cfg.oriented_ring, cfg.oriented_ring_sd_frac)  # fmt: skip
+        mixtures += ring_mixtures(P[rings], cov[rings], n_cam[rings], normal_sd[rings], hr, pr,
+                                  mr, pw, box, cfg.oriented_ring,
+                                  cfg.oriented_ring_sd_frac)  # fmt: skip
         labels += [f"opoint:{int(mi[k])}" for k in rings]
         rank += list(0.5 + 0.5 * np.arange(len(rings)) / max(len(rings), 1))
     rows = np.concatenate([first, rings]).astype(int)

@@ -140,6 +140,7 @@ def pair_mixtures(
     box: Box,
     min_angle_sd: float = np.deg2rad(2.0),
     split_tolerance: float = 1e9,
+    hyp_pair: np.ndarray | None = None,
 ) -> list[MPG]:
     """Object-pose mixtures of ``N`` matched pairs of oriented points (rotation pinned).
 
@@ -153,14 +154,17 @@ def pair_mixtures(
         The two measured points (camera frame, m); ``cov1, cov2 (N,3,3)`` their covariances.
     n1_cam : (N,3)
         Normal at the first point (camera frame); ``normal_sd (N,)`` its tilt sd (rad).
-    p1_obj, n1_obj, p2_obj : (N,3)
-        The matched model points and first normal (object frame).
+    p1_obj, n1_obj, p2_obj : (H,3)
+        The matched model points and first normal (object frame), one row per hypothesis.
     p_wrong : (N,)
         Weight of each mixture's uniform component.
     box
         Translation box of the uniform component.
     min_angle_sd : float
         Floor of the rotation sd about the normal (rad).
+    hyp_pair : (H,) int, optional
+        The pair each model hypothesis explains (default: one hypothesis per pair, ``H = N``);
+        a pair's hypotheses share ``1 - p_wrong`` equally, one component each.
 
     Returns
     -------
@@ -178,7 +182,8 @@ def pair_mixtures(
     dm = p2_obj - p1_obj
     r_obj = dm - np.sum(dm * m1, axis=1, keepdims=True) * m1
     N = len(P1_cam)
+    hyp = np.arange(N) if hyp_pair is None else np.asarray(hyp_pair, int)
     return object_pose_mixtures(
-        P1_cam, cov1, n1, np.asarray(normal_sd, float), d_perp, angle_sd, np.arange(N),
+        P1_cam, cov1, n1, np.asarray(normal_sd, float), d_perp, angle_sd, hyp,
         p1_obj, m1, r_obj, np.asarray(p_wrong, float), box, split_tolerance,
     )  # fmt: skip
