@@ -59,6 +59,8 @@ depth_check_support: 0.0        # weight of the consistent fraction c (depth agr
                                 # 0.5 measured: 100 generated frames recall 0.896 (0: 0.906),
                                 # samples unchanged; a wrong pose on a background plane is as
                                 # "consistent" as the right one, so support does not separate them
+depth_check_window_px: 3        # a violation needs the depth behind the object in the whole
+                                # (2r+1)^2 window (misregistered silhouettes are not violations)
 
 # After fusion, the dominant mode is checked the same way (its pose is sharp by then). If more
 # than verify_max_violation of the object's predicted-visible surface lies in front of the

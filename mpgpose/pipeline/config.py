@@ -49,6 +49,7 @@ class EstimateConfig:
     depth_check_tol_m: float = 0.015
     depth_check_n_eff: float = 10.0
     depth_check_support: float = 0.0
+    depth_check_window_px: int = 3
     # verification of the fused mode against the depth; retries without its supporters
     verify_max_violation: float = 0.15
     verify_attempts: int = 2

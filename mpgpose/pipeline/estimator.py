@@ -25,6 +25,7 @@ from ..sensors.depth_check import (
     component_poses,
     depth_agreement,
     depth_log_factor,
+    nearest_depth,
     surface_samples,
 )
 from . import edge_source, oriented_source, point_source, sift_source
@@ -97,12 +98,13 @@ class DepthCheck:
         )
         self.K, self.depth, self.tol = frame.K, frame.depth, cfg.depth_check_tol_m
         self.depth_sd = frame.depth_sd
+        self.depth_near = nearest_depth(frame.depth, cfg.depth_check_window_px)
 
     def fractions(self, tangent: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Violation and consistent fractions ``(K,)`` of components with these tangents/means."""
         R, t = component_poses(tangent, mean)
         v, c, _ = depth_agreement(R, t, self.points, self.normals, self.K, self.depth, self.tol,
-                                  self.depth_sd)  # fmt: skip
+                                  self.depth_sd, depth_near=self.depth_near)  # fmt: skip
         return v, c
 
 

@@ -74,7 +74,8 @@ def depth_agreement(
     tol: float,
     depth_sd: np.ndarray | None = None,
     n_sd: float = 3.0,
-) -> tuple[np.ndarray, np.ndarray]:
+    depth_near: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fractions of predicted-visible surface points that the depth contradicts / confirms.
 
     Parameters
@@ -94,6 +95,11 @@ def depth_agreement(
         ``max(τ, n_sd · sd)`` (stereo depth far away is much noisier than ``τ``).
     n_sd : float
         See ``depth_sd``.
+    depth_near : (h,w), optional
+        The nearest measured depth around each pixel (:func:`nearest_depth`); a violation then
+        needs the camera to see through the object at *every* pixel of that window, so a
+        silhouette misaligned by a few pixels (real depth-to-colour registration, GT and mesh
+        errors) is not one.
 
     Returns
     -------
@@ -121,11 +127,23 @@ def depth_agreement(
     if depth_sd is not None:
         sd = depth_sd[vi, ui]
         tol = np.maximum(tol, n_sd * np.where(np.isfinite(sd), sd, 0.0))
-    viol = obs & (d > z + tol)
+    d_near = d if depth_near is None else depth_near[vi, ui]
+    viol = obs & (d_near > z + tol)
     cons = obs & (np.abs(d - z) <= tol)
     n_obs = obs.sum(axis=1)
     den = np.maximum(n_obs, 1)
     return viol.sum(axis=1) / den, cons.sum(axis=1) / den, n_obs
+
+
+def nearest_depth(depth: np.ndarray, radius: int) -> np.ndarray:
+    """Minimum measured depth in the ``(2r+1)²`` window of every pixel (NaN: no depth there)."""
+    from scipy.ndimage import minimum_filter
+
+    if radius <= 0:
+        return depth
+    filled = np.where(np.isfinite(depth), depth, np.inf)
+    near = minimum_filter(filled, size=2 * radius + 1, mode="nearest")
+    return np.where(np.isfinite(near), near, np.nan)
 
 
 def violation_fraction(R, t, points, normals, K, depth, tol, depth_sd=None, n_sd=3.0):
