@@ -68,3 +68,24 @@ def test_shared_error_adds_the_stated_covariance():
     assert np.allclose(np.diag(extra)[:3], np.tan(np.deg2rad(0.1)) ** 2)
     assert np.allclose(np.diag(extra)[3:], 0.0004**2)
     assert np.allclose(extra - np.diag(np.diag(extra)), 0.0)
+
+
+def test_nearest_depth_window_forgives_a_misaligned_silhouette():
+    """A pose 2 px off at a depth edge: single-pixel test says violation, the 7x7 window not."""
+    from mpgpose.sensors.depth_check import depth_agreement, nearest_depth
+
+    depth = np.full((40, 40), 2.0)
+    depth[:, :20] = 1.0  # a surface at 1 m left of column 20, background at 2 m right of it
+    depth[5, 5] = np.nan
+    near = nearest_depth(depth, 3)
+    # brute force of the window minimum, ignoring NaN
+    for v, u in [(10, 22), (10, 23), (10, 24), (5, 5), (30, 30)]:
+        win = depth[max(v - 3, 0) : v + 4, max(u - 3, 0) : u + 4]
+        assert near[v, u] == np.nanmin(win)
+    K = np.array([[100.0, 0, 20], [0, 100.0, 20], [0, 0, 1]])
+    pts = np.array([[0.021, 0.0, 0.0]])  # projects to u = 22.1 at z = 1
+    nrm = np.array([[0.0, 0.0, -1.0]])
+    R, t = np.eye(3)[None], np.array([[0.0, 0.0, 1.0]])
+    v1, _, _ = depth_agreement(R, t, pts, nrm, K, depth, 0.015)
+    v7, _, _ = depth_agreement(R, t, pts, nrm, K, depth, 0.015, depth_near=near)
+    assert v1[0] == 1.0 and v7[0] == 0.0
