@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -103,7 +104,7 @@ def main() -> None:
     models = teach(args.work)
     scene = REAL / "test" / "000002"
     text = [f"# LM-O scene 2 image 3, eight objects, --gt-boxes ({time.strftime('%Y-%m-%d')}, "
-            "2-core machine, shared with other jobs: wall times are upper bounds)", "",
+            f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the start)", "",
             "Commands (WORK = " + str(args.work) + "):",
             f"  mpgpose teach WORK/models {' '.join(f'--obj-id {o}' for o in OBJS)}",
             f"  mpgpose estimate {scene} --model WORK/models --gt-boxes --out WORK/VARIANT "
