@@ -10,11 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
+from mpgpose.geometry.surface import sample_surface
 from mpgpose.mpg.mixture import PG
 from mpgpose.pipeline.estimator import add_shared_error
 from mpgpose.pipeline.frames import SceneFrames
 from mpgpose.pipeline.run import load_models
-from mpgpose.sensors.depth_check import surface_samples, violation_fraction
+from mpgpose.sensors.depth_check import violation_fraction
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,14 +24,14 @@ def _frame_and_samples():
     model = load_models([ROOT / "models" / "taught" / "obj_000001"])[1]
     sf = SceneFrames(ROOT / "data_samples" / "saltbox_rgbd", 0)
     frame = sf.load(0, [1]).frame
-    pts, nrm = surface_samples(model.mesh.vertices, model.mesh.faces, 400,
+    pts, nrm = sample_surface(model.mesh.vertices, model.mesh.faces, 400,
                                np.random.default_rng(1))  # fmt: skip
     return frame, sf.gt[0][0], pts, nrm
 
 
-def test_surface_samples_lie_on_the_mesh():
+def test_sample_surface_lies_on_the_mesh():
     model = load_models([ROOT / "models" / "taught" / "obj_000001"])[1]
-    pts, nrm = surface_samples(model.mesh.vertices, model.mesh.faces, 500,
+    pts, nrm = sample_surface(model.mesh.vertices, model.mesh.faces, 500,
                                np.random.default_rng(0))  # fmt: skip
     lo, hi = model.mesh.vertices.min(0), model.mesh.vertices.max(0)
     # the salt box is a box: every sample lies on one of its six faces, normal along that axis

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..geometry.surface import sample_surface
+
 __all__ = [
     "OrientedPoints", "PPFModel", "align_to_x", "back_project_region", "build_ppf_model",
     "compute_fpfh", "depth_support_scores", "icp_point_to_plane", "model_oriented_points",
@@ -102,19 +104,7 @@ def model_oriented_points(
     ``n_samples`` surface samples (seeded generator: deterministic) with their face normals are
     averaged per voxel of size ``voxel`` (m); FPFH at ``fpfh_radius`` (m; None: none).
     """
-    rng = np.random.default_rng(seed)
-    v = np.asarray(vertices, float)
-    f = np.asarray(faces, np.int64)
-    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-    cr = np.cross(b - a, c - a)
-    area = 0.5 * np.linalg.norm(cr, axis=1)
-    keep = area > 0
-    a, b, c, cr, area = a[keep], b[keep], c[keep], cr[keep], area[keep]
-    tri = rng.choice(len(area), size=int(n_samples), p=area / area.sum())
-    r1, r2 = rng.random(int(n_samples)), rng.random(int(n_samples))
-    s = np.sqrt(r1)
-    pts = (1 - s)[:, None] * a[tri] + (s * (1 - r2))[:, None] * b[tri] + (s * r2)[:, None] * c[tri]
-    nrm = cr[tri] / np.linalg.norm(cr[tri], axis=1, keepdims=True)
+    pts, nrm = sample_surface(vertices, faces, int(n_samples), np.random.default_rng(seed))
     P, N = voxel_grid_mean(pts, nrm, voxel)
     return OrientedPoints(P, N, None if fpfh_radius is None else compute_fpfh(P, N, fpfh_radius))
 

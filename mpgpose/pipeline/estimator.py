@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry.chart import from_chart
+from ..geometry.surface import sample_surface
 from ..mpg.fusion import fuse
 from ..mpg.mixture import LOG_PI2, MPG, Box
 from ..sensors.depth_check import (
@@ -26,7 +27,6 @@ from ..sensors.depth_check import (
     depth_agreement,
     depth_log_factor,
     nearest_depth,
-    surface_samples,
 )
 from . import edge_source, oriented_source, point_source, sift_source
 from .config import EstimateConfig
@@ -93,7 +93,7 @@ class DepthCheck:
 
     def __init__(self, frame: Frame, model, cfg: EstimateConfig):
         rng = np.random.default_rng(12345)
-        self.points, self.normals = surface_samples(
+        self.points, self.normals = sample_surface(
             model.mesh.vertices, model.mesh.faces, cfg.depth_check_samples, rng
         )
         self.K, self.depth, self.tol = frame.K, frame.depth, cfg.depth_check_tol_m

@@ -27,37 +27,6 @@ from ..geometry import quat_to_matrix
 from ..geometry.chart import from_chart
 
 
-def surface_samples(
-    vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
-    """Area-weighted random points on a triangle mesh and their face normals.
-
-    Parameters
-    ----------
-    vertices : (V,3)
-    faces : (F,3) int
-    n : int
-        Number of samples.
-    rng
-        Seeded generator (the samples must be reproducible).
-
-    Returns
-    -------
-    points (n,3), normals (n,3) unit, object frame
-    """
-    tri = vertices[faces]
-    cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area = 0.5 * np.linalg.norm(cr, axis=1)
-    f = rng.choice(len(faces), size=n, p=area / area.sum())
-    a, b = rng.random(n), rng.random(n)
-    flip = a + b > 1
-    a, b = np.where(flip, 1 - a, a), np.where(flip, 1 - b, b)
-    t = tri[f]
-    pts = t[:, 0] + a[:, None] * (t[:, 1] - t[:, 0]) + b[:, None] * (t[:, 2] - t[:, 0])
-    nrm = cr[f] / np.maximum(np.linalg.norm(cr[f], axis=1, keepdims=True), 1e-300)
-    return pts, nrm
-
-
 def component_poses(tangent: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation matrices ``(K,3,3)`` and translations ``(K,3)`` of component means."""
     q = from_chart(tangent, mean[:, :3])
