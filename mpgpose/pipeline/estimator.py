@@ -6,9 +6,16 @@ For each object of a frame:
    SIFT keypoints: :mod:`mpgpose.pipeline.sift_source`) turns the evidence inside the object's
    region into one object-pose mixture per feature, each with a uniform component for a wrong
    match (:mod:`mpgpose.pipeline.feature_set`);
-2. forward reasoning (:func:`forward_reasoning`): fuse feature after feature, most distinctive
+2. every hypothesis of every feature is checked against the depth image before fusion
+   (:class:`DepthCheck`, :func:`depth_checked`);
+3. forward reasoning (:func:`forward_reasoning`): fuse feature after feature, most distinctive
    first, reduce after each step, stop once the dominant mode is sharp enough or features run
-   out. A trace records every step.
+   out. A trace records every step;
+4. the fused mode is verified against the depth; a contradicted mode is rejected and reasoning
+   runs again without the features that supported it (:func:`verified_reasoning`);
+5. the errors all features share are added to the posterior (:func:`add_shared_error`).
+
+docs/reasoning.md explains each step and how its defaults were measured.
 """
 
 from __future__ import annotations
