@@ -61,6 +61,8 @@ depth_check_support: 0.0        # weight of the consistent fraction c (depth agr
                                 # "consistent" as the right one, so support does not separate them
 depth_check_window_px: 3        # a violation needs the depth behind the object in the whole
                                 # (2r+1)^2 window (misregistered silhouettes are not violations)
+depth_check_max_incidence_deg: 75.0  # points seen more obliquely are not checked (grazing depth
+                                # and its prediction are unreliable)
 
 # After fusion, the dominant mode is checked the same way (its pose is sharp by then). If more
 # than verify_max_violation of the object's predicted-visible surface lies in front of the

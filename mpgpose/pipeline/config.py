@@ -50,6 +50,7 @@ class EstimateConfig:
     depth_check_n_eff: float = 10.0
     depth_check_support: float = 0.0
     depth_check_window_px: int = 3
+    depth_check_max_incidence_deg: float = 75.0
     # verification of the fused mode against the depth; retries without its supporters
     verify_max_violation: float = 0.15
     verify_attempts: int = 2

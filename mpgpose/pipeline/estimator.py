@@ -106,12 +106,14 @@ class DepthCheck:
         self.K, self.depth, self.tol = frame.K, frame.depth, cfg.depth_check_tol_m
         self.depth_sd = frame.depth_sd
         self.depth_near = nearest_depth(frame.depth, cfg.depth_check_window_px)
+        self.min_cos = float(np.cos(np.deg2rad(cfg.depth_check_max_incidence_deg)))
 
     def fractions(self, tangent: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Violation and consistent fractions ``(K,)`` of components with these tangents/means."""
         R, t = component_poses(tangent, mean)
         v, c, _ = depth_agreement(R, t, self.points, self.normals, self.K, self.depth, self.tol,
-                                  self.depth_sd, depth_near=self.depth_near)  # fmt: skip
+                                  self.depth_sd, depth_near=self.depth_near,
+                                  min_cos=self.min_cos)  # fmt: skip
         return v, c
 
 

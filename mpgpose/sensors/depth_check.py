@@ -44,6 +44,7 @@ def depth_agreement(
     depth_sd: np.ndarray | None = None,
     n_sd: float = 3.0,
     depth_near: np.ndarray | None = None,
+    min_cos: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fractions of predicted-visible surface points that the depth contradicts / confirms.
 
@@ -69,6 +70,9 @@ def depth_agreement(
         needs the camera to see through the object at *every* pixel of that window, so a
         silhouette misaligned by a few pixels (real depth-to-colour registration, GT and mesh
         errors) is not one.
+    min_cos : float
+        Only points seen at ``cos(incidence) > min_cos`` are checked: depth at grazing
+        incidence is unreliable, and so is the prediction (a degree of rotation moves it a lot).
 
     Returns
     -------
@@ -86,7 +90,7 @@ def depth_agreement(
     with np.errstate(divide="ignore", invalid="ignore"):
         u = K[0, 0] * p[..., 0] / z + K[0, 2]
         v = K[1, 1] * p[..., 1] / z + K[1, 2]
-    facing = np.sum(n * p, axis=2) < 0
+    facing = -np.sum(n * p, axis=2) > min_cos * np.linalg.norm(p, axis=2)
     inside = (z > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
     vis = facing & inside
     ui = np.clip(np.rint(np.where(vis, u, 0)).astype(int), 0, w - 1)
