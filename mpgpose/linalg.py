@@ -38,41 +38,37 @@ def _cholesky_columns(A: np.ndarray) -> np.ndarray:
     return L
 
 
-def solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """Solve ``L X = B`` for lower-triangular ``L (P,n,n)``, ``B (P,n)`` or ``(P,n,m)``."""
+def _solve_triangular(L: np.ndarray, B: np.ndarray, transpose: bool) -> np.ndarray:
+    """Solve ``T X = B`` with ``T = L`` (lower) or ``T = Lᵀ`` (upper); see the module docstring."""
     vec = B.ndim == 2
     B = B[..., None] if vec else B
+    T = np.swapaxes(L, -1, -2) if transpose else L
+    shape = np.broadcast_shapes(B.shape, L.shape[:-1] + (B.shape[-1],))
     if L.shape[0] < _SMALL_BATCH and np.all(np.isfinite(L)):
         try:
-            X = np.linalg.solve(L, np.broadcast_to(B, L.shape[:-1] + (B.shape[-1],)))
+            X = np.linalg.solve(T, np.broadcast_to(B, shape))
             return X[..., 0] if vec else X
         except np.linalg.LinAlgError:  # a zero pivot: the loop below gives inf/NaN there
             pass
     n = L.shape[-1]
-    X = np.empty(np.broadcast_shapes(B.shape, L.shape[:-1] + (B.shape[-1],)))
-    for i in range(n):
-        X[:, i] = (B[:, i] - np.einsum("pk,pkm->pm", L[:, i, :i], X[:, :i])) / L[:, i, i, None]
+    X = np.empty(shape)
+    # substitution row by row: forward for lower T, backward for upper T
+    for i in range(n - 1, -1, -1) if transpose else range(n):
+        known = slice(i + 1, None) if transpose else slice(0, i)
+        X[:, i] = (B[:, i] - np.einsum("pk,pkm->pm", T[:, i, known], X[:, known])) / T[
+            :, i, i, None
+        ]
     return X[..., 0] if vec else X
+
+
+def solve_lower(L: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Solve ``L X = B`` for lower-triangular ``L (P,n,n)``, ``B (P,n)`` or ``(P,n,m)``."""
+    return _solve_triangular(L, B, transpose=False)
 
 
 def solve_upper_t(L: np.ndarray, B: np.ndarray) -> np.ndarray:
     """Solve ``Lᵀ X = B`` for lower-triangular ``L``."""
-    vec = B.ndim == 2
-    B = B[..., None] if vec else B
-    if L.shape[0] < _SMALL_BATCH and np.all(np.isfinite(L)):
-        LT = np.swapaxes(L, -1, -2)
-        try:
-            X = np.linalg.solve(LT, np.broadcast_to(B, L.shape[:-1] + (B.shape[-1],)))
-            return X[..., 0] if vec else X
-        except np.linalg.LinAlgError:  # a zero pivot: the loop below gives inf/NaN there
-            pass
-    n = L.shape[-1]
-    X = np.empty(np.broadcast_shapes(B.shape, L.shape[:-1] + (B.shape[-1],)))
-    for i in range(n - 1, -1, -1):
-        X[:, i] = (B[:, i] - np.einsum("pk,pkm->pm", L[:, i + 1 :, i], X[:, i + 1 :])) / L[
-            :, i, i, None
-        ]
-    return X[..., 0] if vec else X
+    return _solve_triangular(L, B, transpose=True)
 
 
 def cho_solve(L: np.ndarray, B: np.ndarray) -> np.ndarray:
