@@ -28,8 +28,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import matrix_to_quat
-from ..mpg.composition import compose_each
 from ..mpg.mixture import MPG, Box
+from .hypotheses import hypothesis_mixtures
 
 
 def feature_frames(normals: np.ndarray, ref_dirs: np.ndarray) -> np.ndarray:
@@ -130,36 +130,15 @@ def object_pose_mixtures(
     R_of = feature_frames(n_obj, r_obj)
     q_fo = matrix_to_quat(np.swapaxes(R_of, 1, 2))
     t_fo = -np.einsum("hji,hj->hi", R_of, p_obj)
-    counts = np.bincount(hyp_feature, minlength=N)
-    log_w = np.log((1.0 - p_wrong[hyp_feature]) / counts[hyp_feature])
-    X = MPG(t_cf[hyp_feature], m_cf[hyp_feature], S_cf[hyp_feature], log_w)
-    composed, parent = compose_each(X, q_fo, t_fo, split_tolerance=split_tolerance)
-    owner = hyp_feature[parent]
-    # compose_each normalizes over all features; restore each feature's own weights.
-    lw = log_w[parent] + composed.log_weight - _group_logsumexp(composed.log_weight, parent)
-    order = np.argsort(owner, kind="stable")
-    bounds = np.searchsorted(owner[order], np.arange(N + 1))
-    out = []
-    for f in range(N):  # assembling the per-feature mixtures; the maths above is batched
-        sel = order[bounds[f] : bounds[f + 1]]
-        out.append(
-            MPG(
-                composed.tangent[sel],
-                composed.mean[sel],
-                composed.cov[sel],
-                lw[sel],
-                float(np.log(p_wrong[f])) if p_wrong[f] > 0 else -np.inf,
-                box,
-                {},
-            )
-        )
-    return out
-
-
-def _group_logsumexp(values: np.ndarray, groups: np.ndarray) -> np.ndarray:
-    """``log Σ exp(values)`` over each element's group, broadcast back to the elements."""
-    m = np.full(groups.max() + 1, -np.inf)
-    np.maximum.at(m, groups, values)
-    s = np.zeros_like(m)
-    np.add.at(s, groups, np.exp(values - m[groups]))
-    return (m + np.log(s))[groups]
+    return hypothesis_mixtures(
+        t_cf[hyp_feature],
+        m_cf[hyp_feature],
+        S_cf[hyp_feature],
+        hyp_feature,
+        q_fo,
+        t_fo,
+        p_wrong,
+        box,
+        N,
+        split_tolerance,
+    )

@@ -40,7 +40,7 @@ import numpy as np
 
 from ..geometry import canonical
 from ..mpg.mixture import MPG, Box
-from .edge import hypothesis_mixtures
+from .hypotheses import hypothesis_mixtures
 
 __all__ = ["covering_sd", "icosahedral_group", "point_mixtures", "so3_covering"]
 
