@@ -15,7 +15,7 @@ from mpgpose.mpg.mixture import PG
 from mpgpose.pipeline.estimator import add_shared_error
 from mpgpose.pipeline.frames import SceneFrames
 from mpgpose.pipeline.run import load_models
-from mpgpose.sensors.depth_check import violation_fraction
+from mpgpose.sensors.depth_check import depth_agreement
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -44,7 +44,7 @@ def test_gt_pose_is_consistent_and_displaced_poses_are_not():
     frame, gt, pts, nrm = _frame_and_samples()
     R, t = gt.R_cam_obj, gt.t_cam_obj
     poses_t = np.array([t, t + [0, 0, 0.05], t + [0.08, 0, 0], t + [0, 0, -0.05]])
-    v, n = violation_fraction(np.repeat(R[None], 4, 0), poses_t, pts, nrm, frame.K,
+    v, _, n = depth_agreement(np.repeat(R[None], 4, 0), poses_t, pts, nrm, frame.K,
                               frame.depth, 0.015)  # fmt: skip
     assert n[0] > 50 and v[0] < 0.05
     assert v[1] < 0.05  # 5 cm behind the surface: hidden by the real box ("occluded"), allowed
@@ -73,7 +73,7 @@ def test_shared_error_adds_the_stated_covariance():
 
 def test_nearest_depth_window_forgives_a_misaligned_silhouette():
     """A pose 2 px off at a depth edge: single-pixel test says violation, the 7x7 window not."""
-    from mpgpose.sensors.depth_check import depth_agreement, nearest_depth
+    from mpgpose.sensors.depth_check import nearest_depth
 
     depth = np.full((40, 40), 2.0)
     depth[:, :20] = 1.0  # a surface at 1 m left of column 20, background at 2 m right of it

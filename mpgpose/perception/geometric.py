@@ -27,6 +27,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..geometry.surface import sample_surface
+from ..sensors.depth_check import project_surface
 
 __all__ = [
     "OrientedPoints", "PPFModel", "align_to_x", "back_project_region", "build_ppf_model",
@@ -352,20 +353,13 @@ def depth_support_scores(
     -------
     support, violation, n_front : (h,) int
     """
-    H, W = depth.shape
-    pc = np.einsum("hij,mj->hmi", R, model_pts) + t[:, None, :]
-    nc = np.einsum("hij,mj->hmi", R, model_nrm)
-    front = (np.sum(nc * pc, axis=2) < 0) & (pc[:, :, 2] > 1e-3)
-    z = np.maximum(pc[:, :, 2], 1e-3)
-    u = np.rint(K[0, 0] * pc[:, :, 0] / z + K[0, 2]).astype(np.int64)
-    v = np.rint(K[1, 1] * pc[:, :, 1] / z + K[1, 2]).astype(np.int64)
-    inside = front & (u >= 0) & (u < W) & (v >= 0) & (v < H)
-    d = depth[np.clip(v, 0, H - 1), np.clip(u, 0, W - 1)]
+    z, u, v, front, inside = project_surface(R, t, model_pts, model_nrm, K, depth.shape)
+    d = depth[v, u]
     valid = inside & np.isfinite(d) & (d > 0)
     sup = valid & (np.abs(d - z) < tol)
     vio = valid & (d > z + tol)
     if region is not None:
-        out = ~region[np.clip(v, 0, H - 1), np.clip(u, 0, W - 1)]
+        out = ~region[v, u]
         seen = inside & ~(valid & (d < z - tol))  # not occluded by a nearer surface
         vio |= out & seen
         sup &= ~out

@@ -33,6 +33,52 @@ def component_poses(tangent: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, 
     return quat_to_matrix(q), mean[:, 3:]
 
 
+def project_surface(
+    R: np.ndarray,
+    t: np.ndarray,
+    points: np.ndarray,
+    normals: np.ndarray,
+    K: np.ndarray,
+    shape: tuple[int, int],
+    min_cos: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Model surface points under pose hypotheses, projected into the image.
+
+    Parameters
+    ----------
+    R : (H,3,3), t : (H,3)
+        Hypotheses ``T_cam_obj``.
+    points, normals : (S,3)
+        Model surface samples and their outward normals (object frame).
+    K : (3,3)
+        Camera intrinsics.
+    shape : (h, w)
+        Image size.
+    min_cos : float
+        A point faces the camera when ``cos(incidence) > min_cos`` (0: any front-facing point).
+
+    Returns
+    -------
+    z : (H,S)
+        Predicted depth (clamped at 1 mm, so pixels are finite).
+    u, v : (H,S) int
+        Rounded pixel (clipped into the image: use with ``inside``).
+    front : (H,S) bool
+        Facing the camera and in front of it.
+    inside : (H,S) bool
+        ``front`` and projecting inside the image.
+    """
+    h, w = shape
+    p = np.einsum("hij,sj->hsi", R, points) + t[:, None, :]  # (H,S,3)
+    n = np.einsum("hij,sj->hsi", R, normals)
+    front = (-np.sum(n * p, axis=2) > min_cos * np.linalg.norm(p, axis=2)) & (p[..., 2] > 1e-3)
+    z = np.maximum(p[..., 2], 1e-3)
+    u = np.rint(K[0, 0] * p[..., 0] / z + K[0, 2]).astype(np.int64)
+    v = np.rint(K[1, 1] * p[..., 1] / z + K[1, 2]).astype(np.int64)
+    inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    return z, np.clip(u, 0, w - 1), np.clip(v, 0, h - 1), front, inside
+
+
 def depth_agreement(
     R: np.ndarray,
     t: np.ndarray,
@@ -83,20 +129,9 @@ def depth_agreement(
     n_observed : (H,) int
         How many predicted-visible points had a measured depth.
     """
-    h, w = depth.shape
-    p = np.einsum("hij,sj->hsi", R, points) + t[:, None, :]  # (H,S,3)
-    n = np.einsum("hij,sj->hsi", R, normals)
-    z = p[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = K[0, 0] * p[..., 0] / z + K[0, 2]
-        v = K[1, 1] * p[..., 1] / z + K[1, 2]
-    facing = -np.sum(n * p, axis=2) > min_cos * np.linalg.norm(p, axis=2)
-    inside = (z > 0) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
-    vis = facing & inside
-    ui = np.clip(np.rint(np.where(vis, u, 0)).astype(int), 0, w - 1)
-    vi = np.clip(np.rint(np.where(vis, v, 0)).astype(int), 0, h - 1)
+    z, ui, vi, _, vis = project_surface(R, t, points, normals, K, depth.shape, min_cos)
     d = depth[vi, ui]
-    obs = vis & np.isfinite(d)
+    obs = vis & np.isfinite(d) & (d > 0)
     if depth_sd is not None:
         sd = depth_sd[vi, ui]
         tol = np.maximum(tol, n_sd * np.where(np.isfinite(sd), sd, 0.0))
@@ -117,12 +152,6 @@ def nearest_depth(depth: np.ndarray, radius: int) -> np.ndarray:
     filled = np.where(np.isfinite(depth), depth, np.inf)
     near = minimum_filter(filled, size=2 * radius + 1, mode="nearest")
     return np.where(np.isfinite(near), near, np.nan)
-
-
-def violation_fraction(R, t, points, normals, K, depth, tol, depth_sd=None, n_sd=3.0):
-    """``(violation, n_observed)`` of :func:`depth_agreement` (same arguments)."""
-    v, _, n = depth_agreement(R, t, points, normals, K, depth, tol, depth_sd, n_sd)
-    return v, n
 
 
 def depth_log_factor(
