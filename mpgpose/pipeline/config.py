@@ -5,9 +5,11 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from ..errors import InputError
+from ..mpg.mixture import Box
 
 # Keys of configs/estimate.yaml that belong to the frame loader, not to the estimator.
 _FRAME_KEYS = {"depth_noise", "stereo", "rectify_alpha", "min_detection_score"}
@@ -147,6 +149,10 @@ class EstimateConfig:
                     f"expected {type(default).__name__}, got {val!r}", file=str(path), field=key
                 ) from None
         return cls(**kw)
+
+    def uniform_box(self) -> Box:
+        """Translation box of every feature's uniform (wrong-match) component (camera frame)."""
+        return Box(np.asarray(self.box_min, float), np.asarray(self.box_max, float))
 
     def to_dict(self) -> dict:
         return asdict(self)

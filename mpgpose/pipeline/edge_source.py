@@ -28,7 +28,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..mpg.mixture import Box
 from ..perception.edges import Segments3D, detect_segments, lift_segments
 from ..sensors.edge import edge_hypotheses, edge_pose_mixtures
 from .config import EstimateConfig
@@ -92,7 +91,7 @@ def features(
         length, n_faces, edges.p0, edges.p1, edges.normal_a, edges.normal_b,
         length_tolerance=cfg.edge_length_tolerance,
     )  # fmt: skip
-    box = Box(np.asarray(cfg.box_min, float), np.asarray(cfg.box_max, float))
+    box = cfg.uniform_box()
     infl = cfg.covariance_inflation
     mixtures = edge_pose_mixtures(
         s.mid, infl * s.cov_mid, s.direction, widen(s.dir_sd, infl), ref, widen(axis_sd, infl),

@@ -28,7 +28,7 @@ from ..errors import InputError
 from ..geometry.chart import from_chart
 from ..geometry.surface import sample_surface
 from ..mpg.fusion import fuse
-from ..mpg.mixture import LOG_PI2, MPG, Box
+from ..mpg.mixture import LOG_PI2, MPG
 from ..sensors.depth_check import (
     component_poses,
     depth_agreement,
@@ -243,7 +243,7 @@ def estimate_object(
     # the frame's shared work (e.g. SIFT detection) is charged to the first object only
     shared_s = sum(getattr(s, "seconds", 0.0) for s in shared.values()) if charge_shared else 0.0
     features_s = shared_s + (t1 - t0)
-    box = Box(np.asarray(cfg.box_min, float), np.asarray(cfg.box_max, float))
+    box = cfg.uniform_box()
     if len(fs):
         post, trace, rejected = verified_reasoning(fs.mixtures, fs.labels, check, cfg)
         post = add_shared_error(post, cfg.shared_error_rot_deg, cfg.shared_error_trans_m)

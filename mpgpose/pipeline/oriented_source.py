@@ -35,7 +35,6 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..mpg.mixture import Box
 from ..objects.shape_features import shape_features
 from ..perception.geometric import (
     back_project_region,
@@ -212,7 +211,7 @@ def features(
     sd_t = np.sqrt(infl) * np.full(len(si), cfg.oriented_tangent_sd_frac * sf.voxel)
     cov = point_covariance(n_cam, sd_n, sd_t)
     normal_sd = np.full(len(si), np.deg2rad(cfg.oriented_normal_sd_deg) * np.sqrt(infl))
-    box = Box(np.asarray(cfg.box_min, float), np.asarray(cfg.box_max, float))
+    box = cfg.uniform_box()
     n_feat = min(cfg.oriented_max_features, len(si))
     order = farthest_point_order(P, n_feat)
     n_pairs = min(cfg.oriented_pairs, len(order) // 2)

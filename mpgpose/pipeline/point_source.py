@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..mpg.mixture import Box
-from ..perception.matching import match_sift
 from ..sensors.point import point_mixtures
 from . import sift_source
 from .config import EstimateConfig
@@ -36,27 +34,19 @@ def features(
     region: np.ndarray | None,
 ) -> FeatureSet:  # fmt: skip
     """Point-only object-pose mixtures of the SIFT matches of ``model`` (module docstring)."""
-    sel = sift_source.in_region(kps.xy, region)
+    found = sift_source.matched_keypoints(frame, model, cfg, kps, region)
+    if found is None:
+        return FeatureSet.empty()
+    meas, taught, ratio = found
     feats = model.features
-    if not len(sel) or not len(feats):
-        return FeatureSet.empty()
-    mt = match_sift(kps.desc[sel], feats.descriptors, feats.positions, ratio=cfg.match_ratio,
-                    taught_groups=feats.sym_group)  # fmt: skip
-    q_idx = sel[mt.query]
-    meas, keep = sift_source.measure_keypoints(frame, kps.xy[q_idx], kps.angle[q_idx], cfg)
-    taught, ratio = mt.train[keep], mt.ratio[keep]
-    order = np.argsort(ratio, kind="stable")[: cfg.max_features]
-    if not len(order):
-        return FeatureSet.empty()
-    P, cov_P, uv = meas["P"][order], meas["cov_P"][order], meas["uv"][order]
-    taught, ratio = taught[order], ratio[order]
-    box = Box(np.asarray(cfg.box_min, float), np.asarray(cfg.box_max, float))
+    P, cov_P, uv = meas["P"], meas["cov_P"], meas["uv"]
+    box = cfg.uniform_box()
     hyp_f, hyp_t = sift_source.group_members(feats.sym_group, taught)
     mixtures = point_mixtures(
         P, cfg.covariance_inflation * cov_P, feats.positions[hyp_t], p_wrong=cfg.p_wrong,
         box=box, n_rotations=cfg.point_rotations, hyp_feature=hyp_f,
     )  # fmt: skip
-    n = len(order)
+    n = len(taught)
     matches = {"uv": uv, "p_obj": feats.positions[taught], "p_cam": P,
                "kind": np.full(n, KIND_POINT)}  # fmt: skip
     return FeatureSet(mixtures, [f"point:{int(j)}" for j in taught], ratio, matches)

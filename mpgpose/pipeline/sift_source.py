@@ -21,7 +21,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..mpg.mixture import Box
 from ..perception.matching import match_sift
 from ..perception.sift import detect_sift
 from ..sensors.keypoint import object_pose_mixtures
@@ -272,18 +271,19 @@ def inject_wrong_matches(
     return taught
 
 
-def features(
+def matched_keypoints(
     frame: Frame, model, cfg: EstimateConfig, kps: FrameKeypoints, region: np.ndarray | None
-) -> FeatureSet:
-    """Object-pose mixtures of the SIFT matches of ``model`` in ``frame`` (module docstring).
+) -> tuple[dict, np.ndarray, np.ndarray] | None:
+    """The measured SIFT matches of ``model`` in ``region``, most distinctive first.
 
-    ``rank`` is the ratio-test value of each match (most distinctive first).
+    Matching (ratio test), measurement (:func:`measure_keypoints`), the optional injection of
+    wrong matches (``outlier_fraction``) and the cap ``max_features``. Returns
+    ``(measurements, taught index (n,), ratio (n,))`` or None when nothing matched.
     """
     sel = in_region(kps.xy, region)
     feats = model.features
     if not len(sel) or not len(feats):
-        return FeatureSet.empty()
-    box = Box(np.asarray(cfg.box_min, float), np.asarray(cfg.box_max, float))
+        return None
     mt = match_sift(kps.desc[sel], feats.descriptors, feats.positions, ratio=cfg.match_ratio,
                     taught_groups=feats.sym_group)  # fmt: skip
     q_idx = sel[mt.query]
@@ -295,10 +295,24 @@ def features(
         taught = inject_wrong_matches(taught, feats.positions, cfg.outlier_fraction, rng)
     order = np.argsort(ratio, kind="stable")[: cfg.max_features]  # most distinctive first
     if not len(order):
+        return None
+    return {k: v[order] for k, v in meas.items()}, taught[order], ratio[order]
+
+
+def features(
+    frame: Frame, model, cfg: EstimateConfig, kps: FrameKeypoints, region: np.ndarray | None
+) -> FeatureSet:
+    """Object-pose mixtures of the SIFT matches of ``model`` in ``frame`` (module docstring).
+
+    ``rank`` is the ratio-test value of each match (most distinctive first).
+    """
+    found = matched_keypoints(frame, model, cfg, kps, region)
+    if found is None:
         return FeatureSet.empty()
-    meas = {k: v[order] for k, v in meas.items()}
-    taught, ratio = taught[order], ratio[order]
-    n = len(order)
+    meas, taught, ratio = found
+    feats = model.features
+    box = cfg.uniform_box()
+    n = len(taught)
     hyp_f, hyp_p, hyp_n, hyp_r = symmetric_hypotheses(model, taught)
     # Features share error sources (depth bias, texture aliasing); treating them as independent
     # makes the fused posterior too sharp. Inflating each feature's covariance by κ (tempering
