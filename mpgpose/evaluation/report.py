@@ -41,6 +41,17 @@ FORMAT = "mpgpose.evaluation/1"
 METHODS = ("mpgpose", "pnp", "kabsch_icp")
 MM = 1000.0
 
+#: Pose-error columns of a row, summarized as mean/median over the estimated instances.
+ERROR_COLUMNS = [
+    "rot_err_deg",
+    "rot_err_sym_deg",
+    "trans_err_mm",
+    "add_mm",
+    "adds_mm",
+    "mssd_mm",
+    "mspd_px",
+]
+
 #: Per-row columns of the CSV (and of ``report["rows"]``), in order.
 ROW_COLUMNS = [
     "method",
@@ -49,13 +60,7 @@ ROW_COLUMNS = [
     "obj_id",
     "gt_index",
     "estimated",
-    "rot_err_deg",
-    "rot_err_sym_deg",
-    "trans_err_mm",
-    "add_mm",
-    "adds_mm",
-    "mssd_mm",
-    "mspd_px",
+    *ERROR_COLUMNS,
     "diameter_mm",
     "mspd_scale",
     "correct_mssd_0.1d",
@@ -553,15 +558,7 @@ def summarize(rows: list[dict], method: str) -> dict:
     n = len(rows)
     est = [r for r in rows if r["estimated"]]
     s: dict = {"n_gt": n, "n_estimated": len(est)}
-    for k in (
-        "rot_err_deg",
-        "rot_err_sym_deg",
-        "trans_err_mm",
-        "add_mm",
-        "adds_mm",
-        "mssd_mm",
-        "mspd_px",
-    ):
+    for k in ERROR_COLUMNS:
         vals = [r[k] for r in est]
         s[f"{k}_mean"] = _stat(vals, np.mean)
         s[f"{k}_median"] = _stat(vals, np.median)
