@@ -30,3 +30,12 @@ def test_unknown_key_is_named(tmp_path):
     p.write_text("match_ratioo: 0.8\n")
     with pytest.raises(InputError, match="match_ratioo"):
         EstimateConfig.from_yaml(p)
+
+
+@pytest.mark.parametrize("text", ["features: [sift, nope]\n", "features: []\n", "features: sift\n"])
+def test_bad_feature_sources_are_named_before_any_frame(tmp_path, text):
+    p = tmp_path / "c.yaml"
+    p.write_text(text)
+    with pytest.raises(InputError) as exc:
+        EstimateConfig.from_yaml(p)
+    assert exc.value.file == str(p) and exc.value.field == "features"

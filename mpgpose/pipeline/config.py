@@ -148,6 +148,14 @@ class EstimateConfig:
                 raise InputError(
                     f"expected {type(default).__name__}, got {val!r}", file=str(path), field=key
                 ) from None
+        if "features" in kw:
+            from .estimator import FEATURE_SOURCES  # here: the estimator imports this module
+
+            unknown = [n for n in kw["features"] if n not in FEATURE_SOURCES]
+            if unknown or not kw["features"]:
+                what = f"unknown feature source {unknown[0]!r}" if unknown else "empty list"
+                raise InputError(f"{what}; expected a list of {sorted(FEATURE_SOURCES)}",
+                                 file=str(path), field="features")  # fmt: skip
         return cls(**kw)
 
     def uniform_box(self) -> Box:
