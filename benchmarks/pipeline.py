@@ -1,6 +1,7 @@
 """Pipeline benchmark on a generated set of frames (not committed): accuracy, calibration, time.
 
-Run: ``.venv/bin/python benchmarks/pipeline.py [--frames 100] [--work out/bench_pipeline]``
+Run: ``.venv/bin/python benchmarks/pipeline.py [--frames 100] [--work out/bench_pipeline]``;
+the robustness run: ``... --name est_out30 --outlier-fraction 0.3``.
 
 1. ``mpgpose synth`` renders N RGB-D frames of the salt box (0.4-1.2 m, clutter, occluders;
    ``configs/synth_samples.yaml``, seed 101);
@@ -20,6 +21,8 @@ import sys
 import time
 from pathlib import Path
 
+import yaml
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -34,10 +37,22 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=ROOT / "out" / "bench_pipeline")
     ap.add_argument("--seed", type=int, default=101)
     ap.add_argument("--config", type=Path, default=ROOT / "configs/estimate.yaml",
-                    help="estimate config (e.g. one with outlier_fraction: 0.3)")  # fmt: skip
+                    help="estimate config")  # fmt: skip
+    ap.add_argument("--outlier-fraction", type=float, default=None,
+                    help="override the config's outlier_fraction (e.g. 0.3: replace 30 %% of "
+                         "the matches by wrong ones)")  # fmt: skip
     ap.add_argument("--name", default="est", help="output folder name under --work")
+    ap.add_argument("--model", type=Path, default=ROOT / "models/taught/obj_000001",
+                    help="taught model of the salt box")  # fmt: skip
     args = ap.parse_args()
     scene, out = args.work / "scene", args.work / args.name
+    config = args.config
+    if args.outlier_fraction is not None:  # the config with that one value changed
+        data = yaml.safe_load(args.config.read_text()) or {}
+        data["outlier_fraction"] = args.outlier_fraction
+        config = args.work / f"{args.name}.yaml"
+        config.parent.mkdir(parents=True, exist_ok=True)
+        config.write_text(yaml.safe_dump(data, sort_keys=False))
     if out.exists():  # a fresh run every time (estimate would resume and skip frames)
         shutil.rmtree(out)
     if not (scene / "scene_gt.json").exists():
@@ -45,8 +60,8 @@ def main() -> None:
         cli("synth", scene, "--config", ROOT / "configs/synth_samples.yaml", "--obj-id", 1,
             "--frames", args.frames, "--seed", args.seed, "--no-progress")  # fmt: skip
         print(f"synth: {time.perf_counter() - t0:.1f} s for {args.frames} frames")
-    cli("estimate", scene, "--model", ROOT / "models/taught/obj_000001", "--out", out,
-        "--config", args.config, "--no-progress")  # fmt: skip
+    cli("estimate", scene, "--model", args.model, "--out", out,
+        "--config", config, "--no-progress")  # fmt: skip
     cli("evaluate", out, "--dataset", scene, "--models", ROOT / "models", "--seed", 0, "-q")
     summary = json.loads((out / "evaluation.json").read_text())["summary"]
     keys = ["n_gt", "rot_err_deg_median", "trans_err_mm_median", "recall_mssd_0.1d",

@@ -150,6 +150,9 @@ oriented_max_features: 120       # features per object (pairs + rings, spread by
 
 # ---------------------------------------------------------------- forward reasoning
 max_features: 60            # fuse at most this many matches (most distinctive = lowest ratio first)
+consensus_seed_features: 24 # fusion order: the hypotheses of this many most distinctive features
+                            # are candidate poses; the one most features support goes first with
+                            # its supporters (docs/reasoning.md; 0: distinctiveness order only)
 min_features: 8             # never stop before this many
 stop_mode_weight: 0.9       # stop when the dominant component holds this much weight ...
 stop_rot_sd_deg: 0.5        # ... its rotation sd (from Sigma_rr) is below this ...

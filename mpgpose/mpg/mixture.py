@@ -269,9 +269,10 @@ class MPG:
             # z = L⁻¹ (y − μ) without materializing y = [x; t] (the copy dominated the time)
             r_x = x - self.mean[None, :, :3]
             r_t = ts[:, None, :] - self.mean[None, :, 3:]
-            z = np.einsum("kij,mkj->mki", L_inv[:, :, :3], r_x, optimize=True)
-            z += np.einsum("kij,mkj->mki", L_inv[:, :, 3:], r_t, optimize=True)
-            d2 = np.sum(z * z, axis=-1)
+            with np.errstate(invalid="ignore"):  # inf chart coordinates (see below)
+                z = np.einsum("kij,mkj->mki", L_inv[:, :, :3], r_x, optimize=True)
+                z += np.einsum("kij,mkj->mki", L_inv[:, :, 3:], r_t, optimize=True)
+                d2 = np.sum(z * z, axis=-1)
             val = const[None] - 0.5 * d2
             val[~np.isfinite(val)] = -np.inf  # exactly 180° from a tangent point: density 0
             out[s : s + chunk] = val

@@ -108,6 +108,7 @@ class EstimateConfig:
     oriented_max_features: int = 120
     # forward reasoning
     max_features: int = 60
+    consensus_seed_features: int = 24
     min_features: int = 8
     stop_mode_weight: float = 0.9
     stop_rot_sd_deg: float = 0.5

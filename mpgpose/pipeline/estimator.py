@@ -144,22 +144,60 @@ def depth_checked(
     return [reweighted(m, d) for m, d in zip(mixtures, dlog, strict=True)]
 
 
-def supporters(mixtures: list[MPG], q: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Indices of the features whose hypotheses explain pose ``(q, t)`` better than a wrong match.
-
-    A feature supports the pose when its component density there exceeds its uniform's.
-    """
+def _stacked(mixtures: list[MPG]) -> tuple[MPG, np.ndarray, np.ndarray]:
+    """All components of all features as one mixture, each component's feature ``(C,)`` and
+    each feature's log uniform (wrong-match) density ``(F,)``."""
     sizes = np.array([len(m) for m in mixtures])
     owner = np.repeat(np.arange(len(mixtures)), sizes)
     allc = MPG(np.concatenate([m.tangent for m in mixtures]),
                np.concatenate([m.mean for m in mixtures]),
                np.concatenate([m.cov for m in mixtures]),
                np.concatenate([m.log_weight for m in mixtures]))  # fmt: skip
-    comp = allc.component_log_pdf(q[None], t[None])[0] + allc.log_weight
-    best = np.full(len(mixtures), -np.inf)
-    np.maximum.at(best, owner, comp)
     log_u = np.array([m.uniform_log_weight - LOG_PI2 - np.log(m.box.volume) for m in mixtures])
-    return np.nonzero(best > log_u)[0]
+    return allc, owner, log_u
+
+
+def support_matrix(mixtures: list[MPG], q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Which features explain which poses better than a wrong match: ``(P,4),(P,3) -> (P,F)``.
+
+    Feature ``f`` supports pose ``p`` when its component density there (weight included)
+    exceeds its uniform's density.
+    """
+    allc, owner, log_u = _stacked(mixtures)
+    comp = allc.component_log_pdf(q, t) + allc.log_weight  # (P, C)
+    best = np.full((len(comp), len(mixtures)), -np.inf)
+    np.maximum.at(best.T, owner, comp.T)
+    return best > log_u
+
+
+def supporters(mixtures: list[MPG], q: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Indices of the features that explain pose ``(q, t)`` better than a wrong match."""
+    return np.nonzero(support_matrix(mixtures, q[None], t[None])[0])[0]
+
+
+def consensus_order(mixtures: list[MPG], n_seed: int) -> np.ndarray:
+    """Fusion order: the largest group of features that agree on one pose first.
+
+    Every hypothesis (component) of the first ``n_seed`` features (the most distinctive) is a
+    candidate pose; the one most features support (:func:`support_matrix`; ties: the most
+    distinctive feature's) seeds the order: its supporters first, then the rest, each part in
+    the given (distinctiveness) order. ``n_seed`` bounds the cost (candidates x components).
+
+    Why: fusion prunes and caps components after each step, so the result depends on the
+    order although the exact product does not. Fused by distinctiveness alone, two or three
+    wrong matches that agree (a distractor printed like the object) can, fused early, push
+    the hypothesis of a larger correct group below the pruning threshold before the rest of
+    that group arrives.
+    """
+    if len(mixtures) < 3 or n_seed <= 0:
+        return np.arange(len(mixtures))
+    allc, owner, _ = _stacked(mixtures)
+    cand = np.nonzero(owner < n_seed)[0]
+    q = from_chart(allc.tangent[cand], allc.mean[cand, :3])
+    sup = support_matrix(mixtures, q, allc.mean[cand, 3:])
+    sup[np.arange(len(cand)), owner[cand]] = True  # a feature supports its own hypotheses
+    seed = sup[int(np.argmax(sup.sum(axis=1)))]
+    return np.concatenate([np.nonzero(seed)[0], np.nonzero(~seed)[0]])
 
 
 def verified_reasoning(
@@ -173,22 +211,24 @@ def verified_reasoning(
     active = np.arange(len(mixtures))
     rejected: list = []
     while True:
+        active = active[consensus_order([mixtures[i] for i in active], cfg.consensus_seed_features)]
         post, trace = forward_reasoning([mixtures[i] for i in active], cfg,
                                         [labels[i] for i in active])  # fmt: skip
         if check is None or len(post) == 0:
             return post, trace, rejected
+        # the depth weighs every mode, not only the dominant one: a mode pulled off by one
+        # bad feature can lose to its neighbour without that feature, which then stands
         viol, _ = check.fractions(post.tangent, post.mean)
-        k = int(np.argmax(post.log_weight))
+        checked = reweighted(post, depth_log_factor(viol, cfg.verify_n_eff))
+        k = int(np.argmax(checked.log_weight))
         if viol[k] <= cfg.verify_max_violation or len(rejected) >= cfg.verify_attempts:
-            break
+            return checked, trace, rejected
         q = from_chart(post.tangent[k], post.mean[k, :3])
         out = active[supporters([mixtures[i] for i in active], q, post.mean[k, 3:])]
         rejected.append({"violation": float(viol[k]), "features": [labels[i] for i in out]})
         active = np.setdiff1d(active, out)
         if not len(out) or not len(active):
-            break
-    post = reweighted(post, depth_log_factor(viol, cfg.verify_n_eff))
-    return post, trace, rejected
+            return checked, trace, rejected
 
 
 def add_shared_error(m: MPG, rot_sd_deg: float, trans_sd_m: float) -> MPG:
