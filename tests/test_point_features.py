@@ -132,3 +132,27 @@ def test_point_source_on_a_sample_frame():
     ll = np.array([m.log_pdf(qg, tg)[0] for m in fs.mixtures])
     uniform = np.log(0.25) - np.log(np.pi**2 * fs.mixtures[0].box.volume)
     assert np.mean(ll > uniform + 3.0) > 0.7
+
+
+def test_point_source_copies_follow_the_models_info_symmetries():
+    """The can (obj 2) has two discrete symmetries in models_info: three copies per match,
+    the same hypotheses the SIFT source makes (sift_source.symmetric_hypotheses)."""
+    from mpgpose.objects import load_model
+    from mpgpose.pipeline import point_source, sift_source
+    from mpgpose.pipeline.config import EstimateConfig
+    from mpgpose.pipeline.frames import SceneFrames
+
+    sf = SceneFrames("data_samples/can_rgbd", 0)
+    frame = sf.load(0, [2]).frame
+    model = load_model("models/taught/obj_000002")
+    syms = model.info.symmetries_discrete
+    assert len(syms) == 2
+    cfg = EstimateConfig(features=["points"], max_features=6)
+    fs = point_source.features(frame, model, cfg, point_source.prepare(frame, cfg), None)
+    assert len(fs) > 0
+    assert all(len(m) == 3 * cfg.point_rotations for m in fs.mixtures)
+    taught = np.array([int(lab.split(":")[1]) for lab in fs.labels])
+    hyp_f, p_hyp, _, _ = sift_source.symmetric_hypotheses(model, taught)
+    S = np.asarray(syms[0], float)
+    p0 = model.features.positions[taught[0]]
+    assert np.allclose(p_hyp[hyp_f == 0][1], S[:3, :3] @ p0 + S[:3, 3])

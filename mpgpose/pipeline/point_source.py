@@ -8,7 +8,9 @@ the user's own detector (for that, call :func:`mpgpose.sensors.point.point_mixtu
 3-D point and its covariance; each becomes a covering mixture over SO(3)
 (:func:`mpgpose.sensors.point.point_mixtures`, ``point_rotations`` components) with a uniform
 component of weight ``p_wrong``. A match with several symmetric copies of its taught feature
-(the can's repeated label) gets one covering per copy, sharing the weight.
+gets one covering per copy, sharing the weight: the copies are the same as the SIFT source's
+(:func:`~mpgpose.pipeline.sift_source.symmetric_hypotheses`: the discrete symmetries of
+``models_info``, else the taught symmetry groups).
 
 ``rank`` is the SIFT ratio-test value; matches: kind
 :data:`~mpgpose.pipeline.feature_set.KIND_POINT`. Selecting ``features: [sift, points]`` uses
@@ -41,9 +43,9 @@ def features(
     feats = model.features
     P, cov_P, uv = meas["P"], meas["cov_P"], meas["uv"]
     box = cfg.uniform_box()
-    hyp_f, hyp_t = sift_source.group_members(feats.sym_group, taught)
+    hyp_f, p_hyp, _, _ = sift_source.symmetric_hypotheses(model, taught)
     mixtures = point_mixtures(
-        P, cfg.covariance_inflation * cov_P, feats.positions[hyp_t], p_wrong=cfg.p_wrong,
+        P, cfg.covariance_inflation * cov_P, p_hyp, p_wrong=cfg.p_wrong,
         box=box, n_rotations=cfg.point_rotations, hyp_feature=hyp_f,
     )  # fmt: skip
     n = len(taught)
