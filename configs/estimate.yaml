@@ -17,8 +17,14 @@ features: [sift]            # sources fused for every object (merged, most disti
 # ---------------------------------------------------------------- SIFT and matching
 sift_contrast_threshold: 0.04   # OpenCV SIFT contrast threshold
 match_ratio: 0.7                # Lowe ratio (RootSIFT); symmetric copies are not rivals
+match_method: exact             # nearest taught descriptors: exact (exhaustive) or flann (OpenCV
+                                # randomized KD-trees, approximate: ~3x faster matching, see
+                                # docs/estimate.md for what it costs in accuracy)
+flann_trees: 4                  # flann: randomized KD-trees (built once per model, seeded)
+flann_checks: 128               # flann: leaves visited per query (more: closer to exact, slower)
 outlier_fraction: 0.0           # experiments only: replace this fraction of each frame's matches
                                 # by surely wrong ones (seeded by scene_id, im_id); 0 = off
+outlier_seed: 0                 # experiments only: another draw of which matches are replaced
 
 # ---------------------------------------------------------------- keypoint sensor model
 depth_window_px: 2          # depth at a keypoint: median of a (2r+1)^2 window

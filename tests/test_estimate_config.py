@@ -39,3 +39,11 @@ def test_bad_feature_sources_are_named_before_any_frame(tmp_path, text):
     with pytest.raises(InputError) as exc:
         EstimateConfig.from_yaml(p)
     assert exc.value.file == str(p) and exc.value.field == "features"
+
+
+def test_unknown_match_method_is_named(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("match_method: kdtree\n")
+    with pytest.raises(InputError, match="exact") as exc:
+        EstimateConfig.from_yaml(p)
+    assert exc.value.file == str(p) and exc.value.field == "match_method"

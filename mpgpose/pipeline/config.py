@@ -15,6 +15,10 @@ from ..mpg.mixture import Box
 _FRAME_KEYS = {"depth_noise", "stereo", "rectify_alpha", "min_detection_score"}
 
 
+# SIFT descriptor search (perception/matching.py): exhaustive, or OpenCV FLANN KD-trees
+MATCH_METHODS = ("exact", "flann")
+
+
 @dataclass
 class EstimateConfig:
     """Settings of the per-frame estimator (``configs/estimate.yaml`` documents each one).
@@ -27,8 +31,12 @@ class EstimateConfig:
     # SIFT and matching
     sift_contrast_threshold: float = 0.04
     match_ratio: float = 0.7
+    match_method: str = "exact"
+    flann_trees: int = 4
+    flann_checks: int = 128
     # robustness experiments: replace this fraction of each frame's SIFT matches by wrong ones
     outlier_fraction: float = 0.0
+    outlier_seed: int = 0
     # keypoint sensor model
     depth_window_px: int = 2
     max_depth_spread_m: float = 0.01
@@ -157,6 +165,9 @@ class EstimateConfig:
                 what = f"unknown feature source {unknown[0]!r}" if unknown else "empty list"
                 raise InputError(f"{what}; expected a list of {sorted(FEATURE_SOURCES)}",
                                  file=str(path), field="features")  # fmt: skip
+        if kw.get("match_method", "exact") not in MATCH_METHODS:
+            raise InputError(f"expected one of {list(MATCH_METHODS)}, got {kw['match_method']!r}",
+                             file=str(path), field="match_method")  # fmt: skip
         return cls(**kw)
 
     def uniform_box(self) -> Box:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..perception.matching import match_sift
+from ..perception.matching import match_sift, sift_index
 from ..perception.sift import detect_sift
 from ..sensors.keypoint import object_pose_mixtures
 from .config import EstimateConfig
@@ -271,6 +271,18 @@ def inject_wrong_matches(
     return taught
 
 
+def taught_search(model, cfg: EstimateConfig):
+    """What :func:`match_sift` searches: the taught descriptors (``match_method: exact``) or
+    a FLANN index over them (``flann``), built once per model and cached on it."""
+    if cfg.match_method != "flann":
+        return model.features.descriptors
+    cache = model.__dict__.setdefault("_sift_index", {})
+    key = (cfg.flann_trees, cfg.flann_checks)
+    if key not in cache:
+        cache[key] = sift_index(model.features.descriptors, cfg.flann_trees, cfg.flann_checks)
+    return cache[key]
+
+
 def matched_keypoints(
     frame: Frame, model, cfg: EstimateConfig, kps: FrameKeypoints, region: np.ndarray | None
 ) -> tuple[dict, np.ndarray, np.ndarray] | None:
@@ -284,14 +296,14 @@ def matched_keypoints(
     feats = model.features
     if not len(sel) or not len(feats):
         return None
-    mt = match_sift(kps.desc[sel], feats.descriptors, feats.positions, ratio=cfg.match_ratio,
-                    taught_groups=feats.sym_group)  # fmt: skip
+    mt = match_sift(kps.desc[sel], taught_search(model, cfg), feats.positions,
+                    ratio=cfg.match_ratio, taught_groups=feats.sym_group)  # fmt: skip
     q_idx = sel[mt.query]
     meas, keep = measure_keypoints(frame, kps.xy[q_idx], kps.angle[q_idx], cfg)
     taught = mt.train[keep]
     ratio = mt.ratio[keep]
     if cfg.outlier_fraction > 0:  # robustness experiments only (configs/estimate.yaml)
-        rng = np.random.default_rng([frame.scene_id, frame.im_id, 7])
+        rng = np.random.default_rng([frame.scene_id, frame.im_id, 7 + cfg.outlier_seed])
         taught = inject_wrong_matches(taught, feats.positions, cfg.outlier_fraction, rng)
     order = np.argsort(ratio, kind="stable")[: cfg.max_features]  # most distinctive first
     if not len(order):
