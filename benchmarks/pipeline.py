@@ -44,12 +44,20 @@ def main() -> None:
     ap.add_argument("--name", default="est", help="output folder name under --work")
     ap.add_argument("--model", type=Path, default=ROOT / "models/taught/obj_000001",
                     help="taught model of the salt box")  # fmt: skip
+    ap.add_argument(
+        "--outlier-seed",
+        type=int,
+        default=None,
+        help="override the config's outlier_seed (another draw of wrong matches)",
+    )
     args = ap.parse_args()
     scene, out = args.work / "scene", args.work / args.name
     config = args.config
-    if args.outlier_fraction is not None:  # the config with that one value changed
+    overrides = {"outlier_fraction": args.outlier_fraction, "outlier_seed": args.outlier_seed}
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    if overrides:  # the config with these values changed
         data = yaml.safe_load(args.config.read_text()) or {}
-        data["outlier_fraction"] = args.outlier_fraction
+        data.update(overrides)
         config = args.work / f"{args.name}.yaml"
         config.parent.mkdir(parents=True, exist_ok=True)
         config.write_text(yaml.safe_dump(data, sort_keys=False))
