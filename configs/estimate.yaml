@@ -57,6 +57,11 @@ box_max: [1.5, 1.5, 3.0]
 # camera sees through the object); within it they are consistent. The hypothesis' log weight
 # gets depth_check_n_eff * (depth_check_support * consistent fraction - violation fraction).
 depth_check: true
+shape_symmetries: true      # rotational symmetries of the mesh's shape (objects/shape_symmetry.py;
+                            # depth cannot tell those poses apart, whatever the print says): the
+                            # depth check samples the surface symmetrically, and oriented points
+                            # get one hypothesis per symmetric pose
+shape_symmetry_tol_frac: 0.01  # surface distance (x diameter) a shape symmetry may leave
 depth_check_samples: 400        # model surface samples (fixed seed: reproducible)
 depth_check_tol_m: 0.015        # consistency tolerance (m); hypotheses are a few degrees off
 depth_check_n_eff: 10.0         # effective independent depth observations per hypothesis
@@ -89,6 +94,12 @@ verify_n_eff: 100.0
 # coverage of the 90 % region among correct frames from 0.65 to ~0.98 (docs/estimate.md).
 shared_error_rot_deg: 0.2
 shared_error_trans_m: 0.0004
+# Depth-only oriented points share more: all of a frame's are matched under one refined pose
+# (one association), so that pose's error is common to them. Measured on generated frames
+# (docs/realdata.md): the fused translation was 4x overconfident. When oriented points are
+# among the fused features, the larger of these and the values above is added.
+oriented_shared_rot_deg: 0.2
+oriented_shared_trans_m: 0.0015
 
 # ---------------------------------------------------------------- edge features ("edges")
 # 2-D LSD segments lifted to 3-D with the depth beside them (mpgpose/perception/edges.py), kept
@@ -159,6 +170,8 @@ max_features: 60            # fuse at most this many matches (most distinctive =
 consensus_seed_features: 24 # fusion order: the hypotheses of this many most distinctive features
                             # are candidate poses; the one most features support goes first with
                             # its supporters (docs/reasoning.md; 0: distinctiveness order only)
+consensus_max_candidates: 256  # ... at most this many candidate poses (their cost: candidates x
+                            # components; SIFT features have 1-3 components, oriented-point rings ~100)
 min_features: 8             # never stop before this many
 stop_mode_weight: 0.9       # stop when the dominant component holds this much weight ...
 stop_rot_sd_deg: 0.5        # ... its rotation sd (from Sigma_rr) is below this ...

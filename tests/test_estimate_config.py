@@ -47,3 +47,13 @@ def test_unknown_match_method_is_named(tmp_path):
     with pytest.raises(InputError, match="exact") as exc:
         EstimateConfig.from_yaml(p)
     assert exc.value.file == str(p) and exc.value.field == "match_method"
+
+
+def test_shared_error_is_the_larger_of_the_floor_and_each_fused_source():
+    from mpgpose.pipeline.estimator import shared_error
+
+    cfg = EstimateConfig(shared_error_rot_deg=0.2, shared_error_trans_m=0.0004,
+                         oriented_shared_rot_deg=0.1, oriented_shared_trans_m=0.0015)  # fmt: skip
+    assert shared_error(cfg, ["sift"]) == (0.2, 0.0004)
+    assert shared_error(cfg, []) == (0.2, 0.0004)
+    assert shared_error(cfg, ["sift", "oriented_points"]) == (0.2, 0.0015)

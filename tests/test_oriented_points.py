@@ -240,14 +240,16 @@ def test_depth_only_source_recovers_the_rendered_pose(rendered):
     # pairs take their second points from all matches; rings are the rest of the FPS choice
     assert cfg.oriented_max_features - cfg.oriented_pairs <= len(fs) <= cfg.oriented_max_features
     assert all(abs(m.uniform_weight - cfg.oriented_p_wrong) < 1e-9 for m in fs.mixtures)
+    # the box's shape has three half-turn symmetries: every hypothesis comes in 4 copies
+    n_copy = 4
     n_pair = [len(m) for m in fs.mixtures[: cfg.oriented_pairs]]
     n_ring = [len(m) for m in fs.mixtures[cfg.oriented_pairs :]]
-    assert all(1 <= n <= cfg.oriented_hypotheses for n in n_pair)
-    assert all(n % cfg.oriented_ring == 0 and n // cfg.oriented_ring <= cfg.oriented_hypotheses
+    assert all(n % n_copy == 0 and 1 <= n // n_copy <= cfg.oriented_hypotheses for n in n_pair)
+    assert all(n % (n_copy * cfg.oriented_ring) == 0
+               and n // (n_copy * cfg.oriented_ring) <= cfg.oriented_hypotheses
                for n in n_ring)  # fmt: skip
-    # the box's shape is symmetric (half turns): the runner-up refined pose is its twin and the
-    # features carry both
-    assert max(n_pair) == 2
+    # the runner-up refined pose is a twin, which the copies carry already: not matched again
+    assert max(n_pair) == n_copy
     assert (fs.matches["kind"] == KIND_ORIENTED_POINT).all()
     assert fs.matches["p_obj"].shape == fs.matches["p_cam"].shape == (len(fs), 3)
     # the matched model points lie where the true pose puts the scene points, up to the box's
@@ -260,3 +262,33 @@ def test_depth_only_source_recovers_the_rendered_pose(rendered):
     q, tm = _mode(est.mixture)
     err = adds(quat_to_matrix(q), tm, R, t, model.mesh.vertices)
     assert err < 0.02 * model.info.diameter
+
+
+def test_depth_only_posterior_keeps_every_pose_the_shape_cannot_tell_apart(rendered):
+    """Depth sees the box's shape, not its print: the four poses related by its half turns
+    explain the depth equally well, and the posterior keeps one mode at each (weights near
+    1/4), each within 2 degrees and 3 mm of the true pose's twin. Without the shape's
+    symmetries one of them takes most of the weight (the test's power)."""
+    from mpgpose.pipeline.config import EstimateConfig
+    from mpgpose.pipeline.estimator import estimate_object
+
+    model, frame, R, t = rendered
+    twins = [(R @ np.diag(d), t) for d in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1])]
+
+    def modes(cfg):
+        m = estimate_object(frame, model, cfg).mixture
+        w = np.exp(m.log_weight)
+        out = []
+        for k in np.argsort(-w)[:4]:
+            Rk = quat_to_matrix(from_chart(m.tangent[k], m.mean[k, :3]))
+            err = [(np.rad2deg(np.arccos(np.clip((np.trace(Rk.T @ Rt) - 1) / 2, -1, 1))),
+                    np.linalg.norm(m.mean[k, 3:] - tt)) for Rt, tt in twins]  # fmt: skip
+            j = int(np.argmin([e[0] for e in err]))
+            out.append((float(w[k]), j, *err[j]))
+        return out
+
+    sym = modes(EstimateConfig(features=["oriented_points"]))
+    assert sorted(j for _, j, _, _ in sym) == [0, 1, 2, 3]
+    assert all(0.2 <= w <= 0.3 and rot < 2.0 and dt < 0.003 for w, _, rot, dt in sym)
+    plain = modes(EstimateConfig(features=["oriented_points"], shape_symmetries=False))
+    assert plain[0][0] > 0.5

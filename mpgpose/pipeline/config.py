@@ -55,6 +55,8 @@ class EstimateConfig:
     box_max: list = field(default_factory=lambda: [1.5, 1.5, 3.0])
     # depth check of each feature's hypotheses before fusion (sensors/depth_check.py)
     depth_check: bool = True
+    shape_symmetries: bool = True
+    shape_symmetry_tol_frac: float = 0.01
     depth_check_samples: int = 400
     depth_check_tol_m: float = 0.015
     depth_check_n_eff: float = 10.0
@@ -68,6 +70,8 @@ class EstimateConfig:
     # errors that all features of a frame share (do not average out): added to the posterior
     shared_error_rot_deg: float = 0.2
     shared_error_trans_m: float = 0.0004
+    oriented_shared_rot_deg: float = 0.2
+    oriented_shared_trans_m: float = 0.0015
     # edge features (pipeline/edge_source.py; used when "edges" is in `features`)
     edge_min_length_px: float = 20.0
     edge_min_length_m: float = 0.015
@@ -117,6 +121,7 @@ class EstimateConfig:
     # forward reasoning
     max_features: int = 60
     consensus_seed_features: int = 24
+    consensus_max_candidates: int = 256
     min_features: int = 8
     stop_mode_weight: float = 0.9
     stop_rot_sd_deg: float = 0.5

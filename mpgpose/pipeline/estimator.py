@@ -29,6 +29,7 @@ from ..geometry.chart import from_chart
 from ..geometry.surface import sample_surface
 from ..mpg.fusion import fuse
 from ..mpg.mixture import LOG_PI2, MPG
+from ..objects.shape_symmetry import model_shape_symmetries
 from ..sensors.depth_check import (
     component_poses,
     depth_agreement,
@@ -100,9 +101,18 @@ class DepthCheck:
 
     def __init__(self, frame: Frame, model, cfg: EstimateConfig):
         rng = np.random.default_rng(12345)
-        self.points, self.normals = sample_surface(
-            model.mesh.vertices, model.mesh.faces, cfg.depth_check_samples, rng
+        # with shape symmetries: samples and their symmetric copies (same total), so poses the
+        # shape cannot tell apart score exactly alike; random samples would favour one of them
+        # a little, and the check, applied to every feature, would compound that
+        syms = (
+            model_shape_symmetries(model, cfg.shape_symmetry_tol_frac)
+            if cfg.shape_symmetries
+            else []
         )
+        n = max(1, cfg.depth_check_samples // (1 + len(syms)))
+        p, nrm = sample_surface(model.mesh.vertices, model.mesh.faces, n, rng)
+        self.points = np.concatenate([p] + [p @ S[:3, :3].T + S[:3, 3] for S in syms])
+        self.normals = np.concatenate([nrm] + [nrm @ S[:3, :3].T for S in syms])
         self.K, self.depth, self.tol = frame.K, frame.depth, cfg.depth_check_tol_m
         self.depth_sd = frame.depth_sd
         self.depth_near = nearest_depth(frame.depth, cfg.depth_check_window_px)
@@ -175,13 +185,15 @@ def supporters(mixtures: list[MPG], q: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.nonzero(support_matrix(mixtures, q[None], t[None])[0])[0]
 
 
-def consensus_order(mixtures: list[MPG], n_seed: int) -> np.ndarray:
+def consensus_order(mixtures: list[MPG], n_seed: int, max_candidates: int = 256) -> np.ndarray:
     """Fusion order: the largest group of features that agree on one pose first.
 
-    Every hypothesis (component) of the first ``n_seed`` features (the most distinctive) is a
-    candidate pose; the one most features support (:func:`support_matrix`; ties: the most
-    distinctive feature's) seeds the order: its supporters first, then the rest, each part in
-    the given (distinctiveness) order. ``n_seed`` bounds the cost (candidates x components).
+    Every hypothesis (component) of the first ``n_seed`` features (the most distinctive), at
+    most ``max_candidates`` of them in feature order, is a candidate pose; the one most
+    features support (:func:`support_matrix`; ties: the most distinctive feature's) seeds the
+    order: its supporters first, then the rest, each part in the given (distinctiveness)
+    order. Both bounds bound the cost (candidates x all components): oriented-point rings
+    with symmetric copies have ~100 components each.
 
     Why: fusion prunes and caps components after each step, so the result depends on the
     order although the exact product does not. Fused by distinctiveness alone, two or three
@@ -192,7 +204,7 @@ def consensus_order(mixtures: list[MPG], n_seed: int) -> np.ndarray:
     if len(mixtures) < 3 or n_seed <= 0:
         return np.arange(len(mixtures))
     allc, owner, _ = _stacked(mixtures)
-    cand = np.nonzero(owner < n_seed)[0]
+    cand = np.nonzero(owner < n_seed)[0][:max_candidates]
     q = from_chart(allc.tangent[cand], allc.mean[cand, :3])
     sup = support_matrix(mixtures, q, allc.mean[cand, 3:])
     sup[np.arange(len(cand)), owner[cand]] = True  # a feature supports its own hypotheses
@@ -211,7 +223,10 @@ def verified_reasoning(
     active = np.arange(len(mixtures))
     rejected: list = []
     while True:
-        active = active[consensus_order([mixtures[i] for i in active], cfg.consensus_seed_features)]
+        order = consensus_order(
+            [mixtures[i] for i in active], cfg.consensus_seed_features, cfg.consensus_max_candidates
+        )
+        active = active[order]
         post, trace = forward_reasoning([mixtures[i] for i in active], cfg,
                                         [labels[i] for i in active])  # fmt: skip
         if check is None or len(post) == 0:
@@ -244,6 +259,21 @@ def add_shared_error(m: MPG, rot_sd_deg: float, trans_sd_m: float) -> MPG:
                dict(m.meta))  # fmt: skip
 
 
+# sources whose features share more than the frame-wide floor: config keys (rot deg, trans m)
+SOURCE_SHARED_ERROR = {"oriented_points": ("oriented_shared_rot_deg", "oriented_shared_trans_m")}
+
+
+def shared_error(cfg: EstimateConfig, sources: list[str]) -> tuple[float, float]:
+    """Shared-error sds (rotation deg, translation m) of a posterior fused from ``sources``:
+    the frame-wide floor, or a contributing source's own where larger."""
+    rot, trans = cfg.shared_error_rot_deg, cfg.shared_error_trans_m
+    for n in sources:
+        if n in SOURCE_SHARED_ERROR:
+            kr, kt = SOURCE_SHARED_ERROR[n]
+            rot, trans = max(rot, getattr(cfg, kr)), max(trans, getattr(cfg, kt))
+    return rot, trans
+
+
 def _sources(cfg: EstimateConfig) -> dict:
     unknown = [n for n in cfg.features if n not in FEATURE_SOURCES]
     if unknown:
@@ -271,9 +301,10 @@ def estimate_object(
     t0 = time.perf_counter()
     shared = prepare_frame(frame, cfg) if shared is None else shared
     region = frame.regions.get(model.obj_id)
-    fs: FeatureSet = combine(
-        [src.features(frame, model, cfg, shared[n], region) for n, src in _sources(cfg).items()]
-    )
+    parts = {
+        n: src.features(frame, model, cfg, shared[n], region) for n, src in _sources(cfg).items()
+    }
+    fs: FeatureSet = combine(list(parts.values()))
     fs.matches["K"] = frame.K
     check = DepthCheck(frame, model, cfg) if cfg.depth_check and len(fs) else None
     if check is not None:
@@ -286,7 +317,7 @@ def estimate_object(
     box = cfg.uniform_box()
     if len(fs):
         post, trace, rejected = verified_reasoning(fs.mixtures, fs.labels, check, cfg)
-        post = add_shared_error(post, cfg.shared_error_rot_deg, cfg.shared_error_trans_m)
+        post = add_shared_error(post, *shared_error(cfg, [n for n, p in parts.items() if len(p)]))
     else:
         post, trace, rejected = MPG.uniform(box), [], []
     reasoning_s = time.perf_counter() - t1

@@ -36,6 +36,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..objects.shape_features import shape_features
+from ..objects.shape_symmetry import model_shape_symmetries
 from ..perception.geometric import (
     back_project_region,
     depth_support_scores,
@@ -151,17 +152,24 @@ def associate(
 
 
 def alternative_matches(hyp: dict, scene, sf, cfg: EstimateConfig, diameter: float,
-                        si: np.ndarray) -> list[np.ndarray]:  # fmt: skip
+                        si: np.ndarray, syms: list = ()) -> list[np.ndarray]:  # fmt: skip
     """Model matches of the scene points ``si`` under up to ``oriented_hypotheses - 1`` other
     refined hypotheses: those scoring at least ``oriented_alt_score_frac`` × the best and
     differing from every kept pose by more than 0.1 diameter (largest displacement of the
     model's dense points). One ``(len(si),)`` array of dense model indices (-1: unmatched) each.
+
+    ``syms``: shape symmetries whose copies of the best pose the features carry anyway; an
+    alternative near one of them is not kept (matched again, its copy would be a second,
+    slightly displaced hypothesis at the best pose).
     """
     n_alt = int(cfg.oriented_hypotheses) - 1
     if n_alt <= 0 or len(hyp["alt_score"]) < 2:
         return []
     pts = sf.dense.points[:: max(1, len(sf.dense.points) // 200)]
     kept = [(hyp["R"], hyp["t"])]
+    for S in syms:  # the twin T S^-1 of the best pose T: T S^-1 (S p) = T p
+        Ri = hyp["R"] @ S[:3, :3].T
+        kept.append((Ri, hyp["t"] - Ri @ S[:3, 3]))
     out = []
     best = hyp["score"]
     pos = {int(k): i for i, k in enumerate(si)}
@@ -181,6 +189,22 @@ def alternative_matches(hyp: dict, scene, sf, cfg: EstimateConfig, diameter: flo
                 m[pos[int(k)]] = j
         out.append(m)
     return out
+
+
+def _symmetric_copies(syms: list, owner: np.ndarray, *arrays: np.ndarray) -> tuple:
+    """Hypothesis arrays extended by their copies under each symmetry ``S`` (object frame).
+
+    ``owner (H,)``: which feature each hypothesis belongs to; then model points and normals
+    ``(H,3)``, alternating (a pair's first point, its normal, its second point: points at
+    even positions, normals at odd). Copies: ``S p`` and ``R_S n``.
+    """
+    out = [[owner], *[[a] for a in arrays]]
+    for S in syms:
+        R, t = S[:3, :3], S[:3, 3]
+        out[0].append(owner)
+        for i, a in enumerate(arrays):
+            out[i + 1].append(a @ R.T + (t if i % 2 == 0 else 0.0))
+    return tuple(np.concatenate(o) for o in out)
 
 
 def features(
@@ -228,7 +252,10 @@ def features(
     second = np.asarray(second, int)
     rings = np.array([k for k in order if not used[k]], int)
     # alternative hypotheses: the same scene points matched under other well-scoring poses
-    alt = alternative_matches(hyp, scene, sf, cfg, model.info.diameter, si)
+    syms = (
+        model_shape_symmetries(model, cfg.shape_symmetry_tol_frac) if cfg.shape_symmetries else []
+    )
+    alt = alternative_matches(hyp, scene, sf, cfg, model.info.diameter, si, syms)
     hp, hr = np.arange(n_pairs), np.arange(len(rings))
     p1, m1, p2 = p_obj[first], m_obj[first], p_obj[second]
     pr, mr = p_obj[rings], m_obj[rings]
@@ -242,6 +269,9 @@ def features(
         hr = np.concatenate([hr, np.nonzero(okr)[0]])
         pr = np.concatenate([pr, sf.dense.points[a_mi[rings][okr]]])
         mr = np.concatenate([mr, sf.dense.normals[a_mi[rings][okr]]])
+    if syms:  # every hypothesis also under the shape's symmetries
+        hp, p1, m1, p2 = _symmetric_copies(syms, hp, p1, m1, p2)
+        hr, pr, mr = _symmetric_copies(syms, hr, pr, mr)
     mixtures, labels, rank = [], [], []
     tol = cfg.oriented_assoc_tol_m
     if n_pairs:
