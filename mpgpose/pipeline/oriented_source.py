@@ -23,6 +23,10 @@ For each object of a frame (``features: [oriented_points]`` in the config):
    matched pairs give one pinned component each; the other matched points (spread over the
    object by farthest-point sampling) give rings of ``oriented_ring`` components about their
    normals. Every mixture carries a uniform component of weight ``oriented_p_wrong``.
+5. **Shape symmetries** (``shape_symmetries``; :mod:`mpgpose.objects.shape_symmetry`): depth
+   cannot tell apart poses related by a rotational symmetry of the mesh's shape, so every
+   hypothesis ``(p, m)`` is also made as ``(S p, R_S m)`` for each symmetry ``S``; an
+   alternative refined pose that is such a twin of the best one is not matched again.
 
 Fusion order (``rank``): pairs first (rank in ``[0, 0.5)``), then rings (``[0.5, 1]``) in
 farthest-point order. ``matches`` holds one row per feature (a pair: its first point):
