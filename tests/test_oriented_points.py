@@ -292,3 +292,25 @@ def test_depth_only_posterior_keeps_every_pose_the_shape_cannot_tell_apart(rende
     assert all(0.2 <= w <= 0.3 and rot < 2.0 and dt < 0.003 for w, _, rot, dt in sym)
     plain = modes(EstimateConfig(features=["oriented_points"], shape_symmetries=False))
     assert plain[0][0] > 0.5
+
+
+def test_support_scores_region_coverage():
+    """The coverage factor: the fraction of the region's box spanned by the agreeing points."""
+    from mpgpose.perception.geometric import depth_support_scores
+
+    K = np.array([[500.0, 0, 100], [0, 500.0, 100], [0, 0, 1]])
+    depth = np.full((200, 200), 1.0)  # a wall 1 m away
+    g = np.linspace(-0.05, 0.05, 41)
+    pts = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    model = np.c_[pts, np.zeros(len(pts))]  # a 10 cm square patch facing the camera
+    normals = np.tile([0.0, 0.0, -1.0], (len(model), 1))
+    region = np.zeros((200, 200), bool)
+    region[75:126, 75:126] = True  # where the patch at 1 m projects (u, v in 75..125)
+    R = np.stack([np.eye(3)] * 3)
+    t = np.array([[0, 0, 1.0], [0.05, 0, 1.0], [0, 0, 2.0]])  # centred, half off, far away
+    sup, vio, cover = depth_support_scores(R, t, model, normals, depth, K, 0.01, region)
+    assert cover[0] > 0.95
+    assert 0.45 < cover[1] < 0.55 and vio[1] > 0  # the half outside the region is seen there
+    assert sup[2] == 0 and cover[2] == 0  # 1 m behind the wall: hidden, nothing agrees
+    _, _, none = depth_support_scores(R, t, model, normals, depth, K, 0.01, None)
+    assert np.all(none == 1)

@@ -351,19 +351,36 @@ def depth_support_scores(
 
     Returns
     -------
-    support, violation, n_front : (h,) int
+    support, violation : (h,) int
+    coverage : (h,) float
+        With a ``region``: the fraction of the region's bounding box that the bounding box of
+        the supported points covers (the region is where the object is *seen*, so the right
+        pose's agreeing points span it; a pose hidden behind the visible surfaces with one
+        face on them spans a part). 1 without a region.
     """
-    z, u, v, front, inside = project_surface(R, t, model_pts, model_nrm, K, depth.shape)
+    z, u, v, _, inside = project_surface(R, t, model_pts, model_nrm, K, depth.shape)
     d = depth[v, u]
     valid = inside & np.isfinite(d) & (d > 0)
     sup = valid & (np.abs(d - z) < tol)
     vio = valid & (d > z + tol)
+    cover = np.ones(len(sup))
     if region is not None:
         out = ~region[v, u]
         seen = inside & ~(valid & (d < z - tol))  # not occluded by a nearer surface
         vio |= out & seen
         sup &= ~out
-    return sup.sum(1), vio.sum(1), front.sum(1)
+        rows, cols = np.nonzero(region)
+        if len(rows):
+            area = (rows.max() - rows.min() + 1) * (cols.max() - cols.min() + 1)
+            big = np.iinfo(np.int64).max
+            u0 = np.where(sup, u, big).min(1)
+            u1 = np.where(sup, u, -1).max(1)
+            v0 = np.where(sup, v, big).min(1)
+            v1 = np.where(sup, v, -1).max(1)
+            w = np.clip(np.minimum(u1, cols.max()) - np.maximum(u0, cols.min()) + 1, 0, None)
+            h = np.clip(np.minimum(v1, rows.max()) - np.maximum(v0, rows.min()) + 1, 0, None)
+            cover = np.where(sup.any(1), w * h / area, 0.0)
+    return sup.sum(1), vio.sum(1), cover
 
 
 def icp_point_to_plane(

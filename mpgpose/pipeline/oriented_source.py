@@ -114,9 +114,9 @@ def hypothesis_search(frame: Frame, model, cfg: EstimateConfig, region) -> dict 
                  peaks=cfg.oriented_peaks)  # fmt: skip
     tol = cfg.oriented_support_tol_m
     w_vio = cfg.oriented_violation_weight
-    sup, vio, _ = depth_support_scores(h["R"], h["t"], sf.coarse.points, sf.coarse.normals,
-                                       frame.depth, frame.K, tol, region)  # fmt: skip
-    score = sup - w_vio * vio
+    sup, vio, cover = depth_support_scores(h["R"], h["t"], sf.coarse.points, sf.coarse.normals,
+                                           frame.depth, frame.K, tol, region)  # fmt: skip
+    score = (sup - w_vio * vio) * cover
     top = np.argsort(-score, kind="stable")[: cfg.oriented_refine]
     P_full, _ = back_project_region(frame.depth, frame.K, region)
     step = max(1, len(P_full) // 4000)
@@ -130,9 +130,9 @@ def hypothesis_search(frame: Frame, model, cfg: EstimateConfig, region) -> dict 
         Rs.append(R)
         ts.append(t)
     Rs, ts = np.asarray(Rs), np.asarray(ts)
-    s2, v2, _ = depth_support_scores(Rs, ts, sf.dense.points, sf.dense.normals, frame.depth,
-                                     frame.K, tol, region)  # fmt: skip
-    score2 = (s2 - w_vio * v2).astype(float)
+    s2, v2, c2 = depth_support_scores(Rs, ts, sf.dense.points, sf.dense.normals, frame.depth,
+                                      frame.K, tol, region)  # fmt: skip
+    score2 = (s2 - w_vio * v2) * c2
     b = int(np.argmax(score2))
     return {"R": Rs[b], "t": ts[b], "score": float(score2[b]), "scene": scene, "shape": sf,
             "n_hypotheses": len(h["t"]), "alt_R": Rs, "alt_t": ts, "alt_score": score2}  # fmt: skip
