@@ -15,7 +15,9 @@ For each object of a frame (``features: [oriented_points]`` in the config):
    hypotheses.
 3. **Verification**: each hypothesis is scored against the depth image (model points facing
    the camera whose measured depth agrees, minus ``oriented_violation_weight`` × those where
-   the camera sees through the object or that would be visible outside the object's region);
+   the camera sees through the object or that would be visible outside the object's region;
+   with a region, times the fraction of the region's box the agreeing points span, against
+   poses hidden behind the visible surfaces);
    the best ``oriented_refine`` are refined by point-to-plane ICP on the region's depth and
    re-scored; the best one decides which scene points match which model points (nearest model
    point within ``oriented_assoc_tol_m``, normals within ``oriented_assoc_normal_deg``).
