@@ -29,6 +29,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry.surface import sample_surface
+from ..perception.geometric import icp_refine
 
 
 # ---------------------------------------------------------------------- matches
@@ -334,52 +335,6 @@ def depth_region_points(
     p = np.stack([x, y, z], axis=1)
     centre = model_pts.mean(0) @ R.T + t
     return p[np.linalg.norm(p - centre, axis=1) < radius_factor * diameter]
-
-
-def icp_refine(
-    R: np.ndarray,
-    t: np.ndarray,
-    scene_pts: np.ndarray,
-    model_pts: np.ndarray,
-    model_normals: np.ndarray | None,
-    max_corr_m: float,
-    iterations: int = 30,
-) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Open3D ICP of scene points (camera frame) onto the model surface (object frame).
-
-    Registers ``scene_pts`` to ``model_pts`` starting from ``T_obj_cam = (R, t)⁻¹``
-    (point-to-plane when ``model_normals`` is given, else point-to-point) and returns the refined
-    ``T_cam_obj`` as ``(R (3,3), t (3,), info)``; ``info`` has Open3D's ``fitness``,
-    ``inlier_rmse`` (metres) and the number of source points.
-    """
-    import open3d as o3d
-
-    reg = o3d.pipelines.registration
-    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(scene_pts, float)))
-    tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(model_pts, float)))
-    if model_normals is not None:
-        tgt.normals = o3d.utility.Vector3dVector(np.asarray(model_normals, float))
-        est = reg.TransformationEstimationPointToPlane()
-    else:
-        est = reg.TransformationEstimationPointToPoint()
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    init = np.linalg.inv(T)  # T_obj_cam
-    out = reg.registration_icp(
-        src,
-        tgt,
-        float(max_corr_m),
-        init,
-        est,
-        reg.ICPConvergenceCriteria(max_iteration=int(iterations)),
-    )
-    T_cam_obj = np.linalg.inv(np.asarray(out.transformation))
-    info = {
-        "fitness": float(out.fitness),
-        "inlier_rmse": float(out.inlier_rmse),
-        "n_source": int(len(scene_pts)),
-    }
-    return T_cam_obj[:3, :3], T_cam_obj[:3, 3], info
 
 
 def kabsch_icp(

@@ -31,7 +31,7 @@ from ..sensors.depth_check import project_surface
 
 __all__ = [
     "OrientedPoints", "PPFModel", "align_to_x", "back_project_region", "build_ppf_model",
-    "compute_fpfh", "depth_support_scores", "icp_point_to_plane", "model_oriented_points",
+    "compute_fpfh", "depth_support_scores", "icp_refine", "model_oriented_points",
     "pair_features", "ppf_vote", "scene_oriented_points", "voxel_grid_mean",
 ]  # fmt: skip
 
@@ -383,25 +383,46 @@ def depth_support_scores(
     return sup.sum(1), vio.sum(1), cover
 
 
-def icp_point_to_plane(
-    R: np.ndarray, t: np.ndarray, scene_pts: np.ndarray, model_pts: np.ndarray,
-    model_normals: np.ndarray, max_corr: float, iterations: int = 30,
-) -> tuple[np.ndarray, np.ndarray, float]:  # fmt: skip
-    """Open3D point-to-plane ICP of scene points (camera frame) onto the model surface.
+def icp_refine(
+    R: np.ndarray,
+    t: np.ndarray,
+    scene_pts: np.ndarray,
+    model_pts: np.ndarray,
+    model_normals: np.ndarray | None,
+    max_corr_m: float,
+    iterations: int = 30,
+) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Open3D ICP of scene points (camera frame) onto the model surface (object frame).
 
-    Starts from ``T_cam_obj = (R (3,3), t (3,))`` and returns the refined ``(R, t, fitness)``
-    (fitness: fraction of scene points with a model point within ``max_corr`` m).
+    Registers ``scene_pts`` to ``model_pts`` starting from ``T_obj_cam = (R, t)⁻¹``
+    (point-to-plane when ``model_normals`` is given, else point-to-point) and returns the refined
+    ``T_cam_obj`` as ``(R (3,3), t (3,), info)``; ``info`` has Open3D's ``fitness``,
+    ``inlier_rmse`` (metres) and the number of source points.
     """
     o3d = _o3d()
     reg = o3d.pipelines.registration
     src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(scene_pts, float)))
     tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(model_pts, float)))
-    tgt.normals = o3d.utility.Vector3dVector(np.asarray(model_normals, float))
+    if model_normals is not None:
+        tgt.normals = o3d.utility.Vector3dVector(np.asarray(model_normals, float))
+        est = reg.TransformationEstimationPointToPlane()
+    else:
+        est = reg.TransformationEstimationPointToPoint()
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, t
+    init = np.linalg.inv(T)  # T_obj_cam
     out = reg.registration_icp(
-        src, tgt, float(max_corr), np.linalg.inv(T), reg.TransformationEstimationPointToPlane(),
+        src,
+        tgt,
+        float(max_corr_m),
+        init,
+        est,
         reg.ICPConvergenceCriteria(max_iteration=int(iterations)),
-    )  # fmt: skip
-    T_co = np.linalg.inv(np.asarray(out.transformation))
-    return T_co[:3, :3], T_co[:3, 3], float(out.fitness)
+    )
+    T_cam_obj = np.linalg.inv(np.asarray(out.transformation))
+    info = {
+        "fitness": float(out.fitness),
+        "inlier_rmse": float(out.inlier_rmse),
+        "n_source": int(len(scene_pts)),
+    }
+    return T_cam_obj[:3, :3], T_cam_obj[:3, 3], info

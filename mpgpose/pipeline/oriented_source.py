@@ -46,7 +46,7 @@ from ..objects.shape_symmetry import model_shape_symmetries
 from ..perception.geometric import (
     back_project_region,
     depth_support_scores,
-    icp_point_to_plane,
+    icp_refine,
     ppf_vote,
     scene_oriented_points,
 )
@@ -127,8 +127,8 @@ def hypothesis_search(frame: Frame, model, cfg: EstimateConfig, region) -> dict 
     for i in top:  # a handful of ICP runs (Open3D); the voting above is batched
         R, t = h["R"][i], h["t"][i]
         for corr in (0.05 * d, 0.02 * d):
-            R, t, _ = icp_point_to_plane(R, t, P_icp, sf.dense.points, sf.dense.normals, corr,
-                                         cfg.oriented_icp_iterations)  # fmt: skip
+            R, t, _ = icp_refine(R, t, P_icp, sf.dense.points, sf.dense.normals, corr,
+                                 cfg.oriented_icp_iterations)  # fmt: skip
         Rs.append(R)
         ts.append(t)
     Rs, ts = np.asarray(Rs), np.asarray(ts)
