@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..geometry.quaternion import skew
 from ..geometry.surface import sample_surface
 from ..sensors.depth_check import project_surface
 
@@ -159,10 +160,7 @@ def align_to_x(n: np.ndarray) -> np.ndarray:
     c = n[:, 0]
     out = np.empty((len(n), 3, 3))
     k = np.where(s[:, None] > 1e-12, axis / np.maximum(s, 1e-12)[:, None], np.array([0, 0, 1.0]))
-    Kx = np.zeros((len(n), 3, 3))
-    Kx[:, 0, 1], Kx[:, 0, 2] = -k[:, 2], k[:, 1]
-    Kx[:, 1, 0], Kx[:, 1, 2] = k[:, 2], -k[:, 0]
-    Kx[:, 2, 0], Kx[:, 2, 1] = -k[:, 1], k[:, 0]
+    Kx = skew(k)
     ang = np.arctan2(s, c)
     out[:] = np.eye(3)
     out += np.sin(ang)[:, None, None] * Kx + (1 - np.cos(ang))[:, None, None] * (Kx @ Kx)
