@@ -178,7 +178,8 @@ def alternative_matches(hyp: dict, scene, sf, cfg: EstimateConfig, diameter: flo
         kept.append((Ri, hyp["t"] - Ri @ S[:3, 3]))
     out = []
     best = hyp["score"]
-    pos = {int(k): i for i, k in enumerate(si)}
+    pos = np.full(len(scene.points), -1)  # scene point -> its row in si (-1: not matched)
+    pos[si] = np.arange(len(si))
     for h in np.argsort(-hyp["alt_score"], kind="stable"):
         if len(out) >= n_alt or hyp["alt_score"][h] < cfg.oriented_alt_score_frac * best:
             break
@@ -190,9 +191,8 @@ def alternative_matches(hyp: dict, scene, sf, cfg: EstimateConfig, diameter: flo
         a_si, a_mi, _ = associate(R, t, scene, sf.dense, cfg.oriented_assoc_tol_m,
                                   cfg.oriented_assoc_normal_deg)  # fmt: skip
         m = np.full(len(si), -1, int)
-        for k, j in zip(a_si, a_mi, strict=True):
-            if int(k) in pos:
-                m[pos[int(k)]] = j
+        rows = pos[a_si]
+        m[rows[rows >= 0]] = a_mi[rows >= 0]
         out.append(m)
     return out
 
