@@ -44,7 +44,8 @@ from .types import Frame, ObjectEstimate
 __all__ = ["FEATURE_SOURCES", "EstimateConfig", "estimate_frame", "estimate_object",
            "forward_reasoning", "mixture_spread"]  # fmt: skip
 
-# name in the config's ``features`` list -> module with prepare() and features()
+# name in the config's ``features`` list -> module with prepare(), features() and, where its
+# features share more error than the frame-wide floor, shared_error()
 FEATURE_SOURCES = {"sift": sift_source, "oriented_points": oriented_source,
                    "edges": edge_source, "points": point_source}  # fmt: skip
 
@@ -259,18 +260,16 @@ def add_shared_error(m: MPG, rot_sd_deg: float, trans_sd_m: float) -> MPG:
                dict(m.meta))  # fmt: skip
 
 
-# sources whose features share more than the frame-wide floor: config keys (rot deg, trans m)
-SOURCE_SHARED_ERROR = {"oriented_points": ("oriented_shared_rot_deg", "oriented_shared_trans_m")}
-
-
 def shared_error(cfg: EstimateConfig, sources: list[str]) -> tuple[float, float]:
     """Shared-error sds (rotation deg, translation m) of a posterior fused from ``sources``:
-    the frame-wide floor, or a contributing source's own where larger."""
+    the frame-wide floor, or a contributing source's own (its optional ``shared_error(cfg)``)
+    where larger."""
     rot, trans = cfg.shared_error_rot_deg, cfg.shared_error_trans_m
     for n in sources:
-        if n in SOURCE_SHARED_ERROR:
-            kr, kt = SOURCE_SHARED_ERROR[n]
-            rot, trans = max(rot, getattr(cfg, kr)), max(trans, getattr(cfg, kt))
+        own = getattr(FEATURE_SOURCES[n], "shared_error", None)
+        if own is not None:
+            r, t = own(cfg)
+            rot, trans = max(rot, r), max(trans, t)
     return rot, trans
 
 

@@ -62,6 +62,12 @@ class _Shared:
     seconds = 0.0
 
 
+def shared_error(cfg: EstimateConfig) -> tuple[float, float]:
+    """Error sds (rotation deg, translation m) all of an object's oriented points share: they
+    are matched under one refined pose, whose error does not average out (docs/realdata.md)."""
+    return cfg.oriented_shared_rot_deg, cfg.oriented_shared_trans_m
+
+
 def prepare(frame: Frame, cfg: EstimateConfig) -> _Shared:
     """No per-frame work: scene points depend on each object's region and voxel."""
     return _Shared()
