@@ -119,6 +119,19 @@ class ObjectModel:
     edges: EdgeFeatures | None
 
 
+def model_cached(model, name: str, key, make):
+    """``make()`` computed once per ``key`` and kept on ``model`` (in ``model.<name>[key]``).
+
+    For data derived from a model that every frame reuses (shape features, descriptor search
+    indices, shape symmetries): an ObjectModel is loaded once per run or worker, and so is its
+    cache.
+    """
+    cache = model.__dict__.setdefault(name, {})
+    if key not in cache:
+        cache[key] = make()
+    return cache[key]
+
+
 def load_model(path: str | Path, obj_id: int | None = None) -> ObjectModel:
     """Load a taught model.
 

@@ -18,6 +18,7 @@ from ..perception.geometric import (
     build_ppf_model,
     model_oriented_points,
 )
+from .model import model_cached
 
 
 @dataclass
@@ -53,9 +54,8 @@ def shape_features(
     quantization ``ppf_angle_deg``; the PPF distance step is the voxel; at most
     ``ppf_max_per_bin`` pairs per PPF bin.
     """
-    key = (float(voxel_frac), float(fpfh_radius_frac), float(ppf_angle_deg), int(ppf_max_per_bin))
-    cache = model.__dict__.setdefault("_shape_features", {})
-    if key not in cache:
+
+    def make() -> ShapeFeatures:
         d = float(model.info.diameter)
         voxel = voxel_frac * d
         v, f = model.mesh.vertices, model.mesh.faces
@@ -63,5 +63,7 @@ def shape_features(
         ppf = build_ppf_model(coarse.points, coarse.normals, voxel, np.deg2rad(ppf_angle_deg),
                               ppf_max_per_bin)  # fmt: skip
         dense = model_oriented_points(v, f, voxel / 4, None, n_samples=80_000)
-        cache[key] = ShapeFeatures(coarse, ppf, dense, voxel)
-    return cache[key]
+        return ShapeFeatures(coarse, ppf, dense, voxel)
+
+    key = (float(voxel_frac), float(fpfh_radius_frac), float(ppf_angle_deg), int(ppf_max_per_bin))
+    return model_cached(model, "_shape_features", key, make)

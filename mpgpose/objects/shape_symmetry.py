@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.surface import sample_surface
+from .model import model_cached
 
 
 def surface_moments(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -115,10 +116,6 @@ def shape_symmetries(
 def model_shape_symmetries(model, tol_frac: float = 0.01) -> list[np.ndarray]:
     """:func:`shape_symmetries` of an ObjectModel (its models_info symmetries as candidates),
     computed once per tolerance and cached on the model."""
-    cache = model.__dict__.setdefault("_shape_symmetries", {})
-    key = float(tol_frac)
-    if key not in cache:
-        cache[key] = shape_symmetries(model.mesh.vertices, model.mesh.faces,
-                                      float(model.info.diameter),
-                                      model.info.symmetries_discrete, tol_frac)  # fmt: skip
-    return cache[key]
+    return model_cached(model, "_shape_symmetries", float(tol_frac), lambda: shape_symmetries(
+        model.mesh.vertices, model.mesh.faces, float(model.info.diameter),
+        model.info.symmetries_discrete, tol_frac))  # fmt: skip

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..objects.model import model_cached
 from ..perception.matching import match_sift, sift_index
 from ..perception.sift import detect_sift
 from ..sensors.keypoint import object_pose_mixtures
@@ -276,11 +277,9 @@ def taught_search(model, cfg: EstimateConfig):
     a FLANN index over them (``flann``), built once per model and cached on it."""
     if cfg.match_method != "flann":
         return model.features.descriptors
-    cache = model.__dict__.setdefault("_sift_index", {})
-    key = (cfg.flann_trees, cfg.flann_checks)
-    if key not in cache:
-        cache[key] = sift_index(model.features.descriptors, cfg.flann_trees, cfg.flann_checks)
-    return cache[key]
+    return model_cached(model, "_sift_index", (cfg.flann_trees, cfg.flann_checks),
+                        lambda: sift_index(model.features.descriptors, cfg.flann_trees,
+                                           cfg.flann_checks))  # fmt: skip
 
 
 def matched_keypoints(
