@@ -125,10 +125,8 @@ class DepthCheck:
 
 def reweighted(m: MPG, dlog: np.ndarray) -> MPG:
     """``m`` with ``dlog (K,)`` added to its component log weights (uniform kept), renormalized."""
-    lw = m.log_weight + dlog
-    total = np.logaddexp(np.logaddexp.reduce(lw) if len(lw) else -np.inf, m.uniform_log_weight)
-    return MPG(m.tangent, m.mean, m.cov, lw - total, m.uniform_log_weight - total, m.box,
-               dict(m.meta))  # fmt: skip
+    return MPG.from_log_weights(m.tangent, m.mean, m.cov, m.log_weight + dlog,
+                                m.uniform_log_weight, m.box, m.meta, validate=False)  # fmt: skip
 
 
 def depth_checked(
