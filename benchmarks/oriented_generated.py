@@ -19,24 +19,18 @@ import argparse
 import csv
 import json
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+from bench_common import ROOT, cli, generated_scene
 
-ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mpgpose.geometry import quat_to_matrix  # noqa: E402
 from mpgpose.geometry.chart import from_chart  # noqa: E402
 
 TWINS = [np.diag(d) for d in ([1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1])]
-
-
-def cli(*args) -> None:
-    subprocess.run([sys.executable, "-m", "mpgpose.cli.main", *map(str, args)], cwd=ROOT,
-                   check=True)  # fmt: skip
 
 
 def nearest_twin_errors(out: Path, scene: Path) -> list[tuple[float, float, float, float]]:
@@ -68,12 +62,10 @@ def main() -> None:
     ap.add_argument("--work", type=Path, default=ROOT / "out" / "bench_pipeline")
     args = ap.parse_args()
     scene = args.work / "scene"
-    if not (scene / "scene_gt.json").exists():
-        cli("synth", scene, "--config", ROOT / "configs/synth_samples.yaml", "--obj-id", 1,
-            "--frames", 100, "--seed", 101, "--no-progress")  # fmt: skip
+    generated_scene(scene, 100)
     config = args.work / "oriented.yaml"
     config.write_text("features: [oriented_points]\n")
-    diameter = 152.970585  # mm, models/models_info.json
+    diameter = json.loads((ROOT / "models/models_info.json").read_text())["1"]["diameter"]  # mm
     lines = ["# oriented points on generated frames (features: [oriented_points], --gt-boxes)"]
     for name, start in (("calibration set 0,3,..,87", 0), ("check set 1,4,..,88", 1)):
         out = args.work / f"oriented_{start}"

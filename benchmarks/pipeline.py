@@ -16,19 +16,10 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import yaml
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def cli(*args) -> None:
-    subprocess.run([sys.executable, "-m", "mpgpose.cli.main", *map(str, args)], cwd=ROOT,
-                   check=True)  # fmt: skip
+from bench_common import ROOT, cli, generated_scene
 
 
 def main() -> None:
@@ -63,11 +54,7 @@ def main() -> None:
         config.write_text(yaml.safe_dump(data, sort_keys=False))
     if out.exists():  # a fresh run every time (estimate would resume and skip frames)
         shutil.rmtree(out)
-    if not (scene / "scene_gt.json").exists():
-        t0 = time.perf_counter()
-        cli("synth", scene, "--config", ROOT / "configs/synth_samples.yaml", "--obj-id", 1,
-            "--frames", args.frames, "--seed", args.seed, "--no-progress")  # fmt: skip
-        print(f"synth: {time.perf_counter() - t0:.1f} s for {args.frames} frames")
+    generated_scene(scene, args.frames, args.seed)
     cli("estimate", scene, "--model", args.model, "--out", out,
         "--config", config, "--no-progress")  # fmt: skip
     cli("evaluate", out, "--dataset", scene, "--models", ROOT / "models", "--seed", 0, "-q")

@@ -22,12 +22,12 @@ import csv
 import json
 import os
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from bench_common import ROOT, cli
+
 REAL = ROOT.parent / "shared" / "realdata" / "lmo_test_000002_im000003"
 OBJS = [1, 5, 6, 8, 9, 10, 11, 12]
 NAMES = {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox", 11: "glue",
@@ -40,13 +40,6 @@ VARIANTS = {
 }
 
 
-def cli(*args) -> float:
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "mpgpose.cli.main", *map(str, args)], cwd=ROOT,
-                   check=True, stdout=subprocess.DEVNULL)  # fmt: skip
-    return time.perf_counter() - t0
-
-
 def teach(work: Path) -> Path:
     models = work / "models"
     if not (models / "taught" / f"obj_{OBJS[-1]:06d}" / "features.json").is_file():
@@ -55,7 +48,7 @@ def teach(work: Path) -> Path:
             shutil.copy(REAL / "models" / f"obj_{o:06d}.ply", models)
         shutil.copy(REAL / "models" / "models_info.json", models)
         ids = [a for o in OBJS for a in ("--obj-id", str(o))]
-        cli("teach", models, *ids, "--no-progress")
+        cli("teach", models, *ids, "--no-progress", quiet=True)
     return models
 
 
@@ -117,8 +110,8 @@ def main() -> None:
         out = args.work / v
         shutil.rmtree(out, ignore_errors=True)
         cli("estimate", scene, "--model", models, "--gt-boxes", "--out", out, "--config", cfg,
-            "--no-progress")  # fmt: skip
-        cli("evaluate", out, "--dataset", scene, "--models", models, "--seed", 0)
+            "--no-progress", quiet=True)  # fmt: skip
+        cli("evaluate", out, "--dataset", scene, "--models", models, "--seed", 0, quiet=True)
         text += table(out, v) + [""]
     body = "\n".join(text)
     print(body)
