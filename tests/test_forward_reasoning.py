@@ -12,7 +12,12 @@ import numpy as np
 from mpgpose.geometry.chart import from_chart
 from mpgpose.mpg.mixture import MPG
 from mpgpose.pipeline.config import EstimateConfig
-from mpgpose.pipeline.estimator import consensus_order, forward_reasoning, verified_reasoning
+from mpgpose.pipeline.estimator import (
+    consensus_order,
+    forward_reasoning,
+    stack_features,
+    verified_reasoning,
+)
 
 CFG = EstimateConfig()
 BOX = CFG.uniform_box()
@@ -58,7 +63,7 @@ def _two_groups(rng):
 
 def test_consensus_order_puts_the_largest_agreeing_group_first():
     rng = np.random.default_rng(3)
-    order = consensus_order(_two_groups(rng), CFG.consensus_seed_features)
+    order = consensus_order(stack_features(_two_groups(rng)), CFG.consensus_seed_features)
     assert sorted(order[:5]) == [3, 4, 5, 6, 7]
     assert sorted(order) == list(range(8))
 

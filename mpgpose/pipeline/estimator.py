@@ -148,7 +148,7 @@ def depth_checked(
     return [reweighted(m, d) for m, d in zip(mixtures, dlog, strict=True)]
 
 
-def _stacked(mixtures: list[MPG]) -> tuple[MPG, np.ndarray, np.ndarray]:
+def stack_features(mixtures: list[MPG]) -> tuple[MPG, np.ndarray, np.ndarray]:
     """All components of all features as one mixture, each component's feature ``(C,)`` and
     each feature's log uniform (wrong-match) density ``(F,)``."""
     sizes = np.array([len(m) for m in mixtures])
@@ -161,26 +161,22 @@ def _stacked(mixtures: list[MPG]) -> tuple[MPG, np.ndarray, np.ndarray]:
     return allc, owner, log_u
 
 
-def support_matrix(mixtures: list[MPG], q: np.ndarray, t: np.ndarray) -> np.ndarray:
+def support_matrix(stacked: tuple, q: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Which features explain which poses better than a wrong match: ``(P,4),(P,3) -> (P,F)``.
 
-    Feature ``f`` supports pose ``p`` when its component density there (weight included)
-    exceeds its uniform's density.
+    ``stacked``: :func:`stack_features` of the features. Feature ``f`` supports pose ``p``
+    when its component density there (weight included) exceeds its uniform's density.
     """
-    allc, owner, log_u = _stacked(mixtures)
+    allc, owner, log_u = stacked
     comp = allc.component_log_pdf(q, t) + allc.log_weight  # (P, C)
-    best = np.full((len(comp), len(mixtures)), -np.inf)
+    best = np.full((len(comp), len(log_u)), -np.inf)
     np.maximum.at(best.T, owner, comp.T)
     return best > log_u
 
 
-def supporters(mixtures: list[MPG], q: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Indices of the features that explain pose ``(q, t)`` better than a wrong match."""
-    return np.nonzero(support_matrix(mixtures, q[None], t[None])[0])[0]
-
-
-def consensus_order(mixtures: list[MPG], n_seed: int, max_candidates: int = 256) -> np.ndarray:
-    """Fusion order: the largest group of features that agree on one pose first.
+def consensus_order(stacked: tuple, n_seed: int, max_candidates: int = 256) -> np.ndarray:
+    """Fusion order of the features in ``stacked`` (:func:`stack_features`): the largest group
+    of features that agree on one pose first.
 
     Every hypothesis (component) of the first ``n_seed`` features (the most distinctive), at
     most ``max_candidates`` of them in feature order, is a candidate pose; the one most
@@ -195,12 +191,12 @@ def consensus_order(mixtures: list[MPG], n_seed: int, max_candidates: int = 256)
     the hypothesis of a larger correct group below the pruning threshold before the rest of
     that group arrives.
     """
-    if len(mixtures) < 3 or n_seed <= 0:
-        return np.arange(len(mixtures))
-    allc, owner, _ = _stacked(mixtures)
+    allc, owner, log_u = stacked
+    if len(log_u) < 3 or n_seed <= 0:
+        return np.arange(len(log_u))
     cand = np.nonzero(owner < n_seed)[0][:max_candidates]
     q = from_chart(allc.tangent[cand], allc.mean[cand, :3])
-    sup = support_matrix(mixtures, q, allc.mean[cand, 3:])
+    sup = support_matrix(stacked, q, allc.mean[cand, 3:])
     sup[np.arange(len(cand)), owner[cand]] = True  # a feature supports its own hypotheses
     seed = sup[int(np.argmax(sup.sum(axis=1)))]
     return np.concatenate([np.nonzero(seed)[0], np.nonzero(~seed)[0]])
@@ -217,10 +213,11 @@ def verified_reasoning(
     active = np.arange(len(mixtures))
     rejected: list = []
     while True:
-        order = consensus_order(
-            [mixtures[i] for i in active], cfg.consensus_seed_features, cfg.consensus_max_candidates
-        )
-        active = active[order]
+        # stacked once per attempt: for the fusion order and for the supporters of a rejection
+        stacked = stack_features([mixtures[i] for i in active])
+        members = active
+        active = active[consensus_order(stacked, cfg.consensus_seed_features,
+                                        cfg.consensus_max_candidates)]  # fmt: skip
         post, trace = forward_reasoning([mixtures[i] for i in active], cfg,
                                         [labels[i] for i in active])  # fmt: skip
         if check is None or len(post) == 0:
@@ -233,7 +230,8 @@ def verified_reasoning(
         if viol[k] <= cfg.verify_max_violation or len(rejected) >= cfg.verify_attempts:
             return checked, trace, rejected
         q = from_chart(post.tangent[k], post.mean[k, :3])
-        out = active[supporters([mixtures[i] for i in active], q, post.mean[k, 3:])]
+        # its supporters: features whose hypotheses explain it better than a wrong match
+        out = members[np.nonzero(support_matrix(stacked, q[None], post.mean[k, 3:][None])[0])[0]]
         rejected.append({"violation": float(viol[k]), "features": [labels[i] for i in out]})
         active = np.setdiff1d(active, out)
         if not len(out) or not len(active):
