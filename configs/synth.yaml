@@ -5,7 +5,7 @@ synth:
   models: models          # BOP models/ folder with obj_XXXXXX.ply (+ texture) and models_info.json
   obj_ids: [1]            # objects placed in every frame (one instance each), ground truth in scene_gt.json
   frames: 6               # number of frames
-  seed: 0                 # frame i draws from numpy default_rng([seed, i]): same seed, same bytes
+  seed: 0                 # frame i draws from numpy default_rng([seed, i]): same seed, same bytes (same machine and lock)
   width: 640              # image size (px)
   height: 480
   fx: 600.0               # pinhole intrinsics (px), OpenCV axes; pixel centres at integers

@@ -187,10 +187,12 @@ def test_shipped_default_set():
     assert fit.method == "sinc" and fit.n_terms == 41
     assert dense_sup(fit.a, fit.b) <= 1e-9
     assert fit.sup_error <= 1e-9
-    # The file is exactly what the default sinc rule produces (repr floats round-trip).
+    # The file is what the default sinc rule produces. Not bit for bit: numpy's exp picks SIMD
+    # kernels by CPU (AVX-512 or not), which differ from the correctly rounded libm exp in the
+    # last bit of a few coefficients.
     ref = sinc_rule()
-    np.testing.assert_array_equal(fit.a, ref.a)
-    np.testing.assert_array_equal(fit.b, ref.b)
+    np.testing.assert_allclose(fit.a, ref.a, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(fit.b, ref.b, rtol=1e-12, atol=0)
 
 
 def test_sup_error_function_and_asymptote():
@@ -273,20 +275,22 @@ def test_loader_bad_yaml_and_unknown_name(tmp_path):
     assert load_coefficients(_write(tmp_path, GOOD, "good.yaml")).n_terms == 2
 
 
-def test_config_dir_env_override_and_cache_refresh(tmp_path, monkeypatch):
-    folder = tmp_path / "cfg" / "normalizer"
+def test_coefficient_dir_env_override_and_cache_refresh(tmp_path, monkeypatch):
+    folder = tmp_path / "cfg"
     folder.mkdir(parents=True)
     (folder / "mine.yaml").write_text(GOOD, encoding="utf-8")
-    monkeypatch.setenv("MPGPOSE_CONFIG_DIR", str(tmp_path / "cfg"))
-    assert expfit.config_dir() == tmp_path / "cfg"
+    monkeypatch.setenv("MPGPOSE_COEFFICIENT_DIR", str(folder))
+    assert expfit.coefficient_dir() == folder
     fit = load_coefficients("mine")
     assert list(fit.b) == [1.0, 2.0]
     assert not fit.a.flags.writeable
     # An edited file is re-read (cache keyed on mtime and size).
     (folder / "mine.yaml").write_text(GOOD.replace("2.0]", "3.0]"), encoding="utf-8")
     assert list(load_coefficients("mine").b) == [1.0, 3.0]
-    monkeypatch.delenv("MPGPOSE_CONFIG_DIR")
-    assert (expfit.config_dir() / "normalizer" / "default.yaml").is_file()
+    monkeypatch.delenv("MPGPOSE_COEFFICIENT_DIR")
+    # Package data: beside the code, wherever the package is installed.
+    assert (expfit.coefficient_dir() / "default.yaml").is_file()
+    assert expfit.coefficient_dir().parent == Path(expfit.__file__).parent
 
 
 def test_fit_minimax_bad_args():

@@ -18,7 +18,8 @@ Sup errors are always *measured* (dense grid plus local maximization, :func:`sup
 taken from the optimizer's own objective.
 
 Coefficient sets are stored as YAML (format ``mpgpose.expfit/1``, see ``docs/normalizer.md``) in
-``configs/normalizer/`` and read with :func:`load_coefficients`.
+the package data folder ``mpgpose/mpg/coefficients/`` (installed with the package, found through
+:mod:`importlib.resources`) and read with :func:`load_coefficients`.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ __all__ = [
     "SINC_DEFAULT",
     "ExpFit",
     "clear_cache",
-    "config_dir",
+    "coefficient_dir",
     "error_extrema",
     "fit_minimax",
     "load_coefficients",
@@ -800,18 +801,19 @@ def to_yaml(fit: ExpFit, *, generated_by: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-def config_dir() -> Path:
-    """Folder holding ``normalizer/<name>.yaml``.
+def coefficient_dir() -> Path:
+    """Folder holding the named coefficient sets ``<name>.yaml``.
 
-    ``$MPGPOSE_CONFIG_DIR`` if set, else ``configs/`` beside the installed package (the repo's
-    own ``configs/`` — this also holds after ``pip install -e .``).
+    ``$MPGPOSE_COEFFICIENT_DIR`` if set, else the package data folder ``mpgpose/mpg/coefficients``
+    (wherever the package is installed: a wheel, an editable install or the source tree).
     """
-    env = os.environ.get("MPGPOSE_CONFIG_DIR")
+    env = os.environ.get("MPGPOSE_COEFFICIENT_DIR")
     if env:
         return Path(env)
-    import mpgpose
+    from importlib.resources import files
 
-    return Path(mpgpose.__file__).resolve().parents[1] / "configs"
+    # Regular (non-zipped) installs give a real folder; the loader stats the files for its cache.
+    return Path(str(files("mpgpose.mpg") / "coefficients"))
 
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -833,7 +835,7 @@ def _resolve(name_or_path: str) -> Path:
         if not p.is_file():
             raise InputError("coefficient file not found", file=s)
         return p
-    folder = config_dir() / "normalizer"
+    folder = coefficient_dir()
     p = folder / f"{s}.yaml"
     if not p.is_file():
         avail = sorted(q.stem for q in folder.glob("*.yaml")) if folder.is_dir() else []
@@ -846,13 +848,13 @@ def _resolve(name_or_path: str) -> Path:
 
 
 def load_coefficients(name_or_path: str = "default") -> ExpFit:
-    """Load a coefficient set by name (``configs/normalizer/<name>.yaml``) or from a YAML path.
+    """Load a coefficient set by name (``mpgpose/mpg/coefficients/<name>.yaml``) or a YAML path.
 
     Parameters
     ----------
     name_or_path
         A set name (``default``, ``minimax2``, ``minimax4``, ``minimax6``, ...) looked up in
-        :func:`config_dir` ``/ "normalizer"``, or a path to a file written by
+        :func:`coefficient_dir`, or a path to a file written by
         ``mpgpose fit-approx`` (anything containing a path separator or ending in ``.yaml``).
 
     Returns

@@ -14,8 +14,8 @@ the Gaussian's own normalization must be included.) Every term costs a few scala
 invariants of ``Σ_rr`` are known (see :func:`log_normalizer_terms`).
 
 Which coefficient set is used is a setting: :func:`set_coefficients` (a name under
-``configs/normalizer/`` or a YAML path), or the environment variable ``MPGPOSE_NORMALIZER``; the
-default set ``"default"`` (a sinc quadrature rule) gives Z to far better than 1e-6 relative.
+``mpgpose/mpg/coefficients/`` or a YAML path), or the environment variable
+``MPGPOSE_NORMALIZER``; the default set ``"default"`` (a sinc quadrature rule) gives Z to far better than 1e-6 relative.
 An exact reference for tests, :func:`normalizer_quadrature`, uses
 ``(1+u)⁻² = ∫₀^∞ s e^(−s) e^(−s u) ds`` and ``scipy.integrate.quad``.
 """
@@ -39,7 +39,7 @@ def set_coefficients(name_or_path: str = "default") -> None:
     Parameters
     ----------
     name_or_path
-        A set name under ``configs/normalizer/`` (``default``, ``minimax2``, ``minimax4``,
+        A set name under ``mpgpose/mpg/coefficients/`` (``default``, ``minimax2``, ``minimax4``,
         ``minimax6``, ...) or a path to a YAML file written by ``mpgpose fit-approx``.
     """
     global _ACTIVE, _ACTIVE_NAME
