@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Regenerate data_samples/ (one `mpgpose synth` command per set). Deterministic: same bytes.
+# Regenerate data_samples/ (one `mpgpose synth` command per set). Deterministic: same bytes on the same machine and lock
+# (other CPUs: the same values within the tolerances of tests/regen_compare.py).
 # Run from anywhere; uses the repository's .venv.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

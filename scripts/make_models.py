@@ -5,7 +5,8 @@ Usage (from the repository root)::
     .venv/bin/python scripts/make_models.py [--out models]
 
 Writes ``obj_000001.ply/.png`` (salt box), ``obj_000002.ply/.png`` (3-fold symmetric can) and
-``models_info.json``. Seeded: the same command writes the same bytes. Teach them afterwards with
+``models_info.json``. Seeded: the same command writes the same bytes on one machine and lock
+(other CPUs: the same values, tests/regen_compare.py). Teach them afterwards with
 ``mpgpose teach models`` (see docs/models.md).
 """
 

@@ -6,7 +6,7 @@
 # projected Gaussian at the ground-truth pose (rotation sigma about 3 deg per axis, translation
 # sigma 3 mm across and 8 mm along the viewing ray), a second component of weight 0.15 turned
 # 180 deg about the box's long (z) axis (the front/back ambiguity of a box), and a uniform
-# component of weight 0.05 over a 40 cm box around it. Deterministic: same bytes every run.
+# component of weight 0.05 over a 40 cm box around it. Deterministic: same bytes every run on the same machine and lock.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from regen_compare import compare_file
 
 from mpgpose.errors import InputError
 from mpgpose.io.bop import GtPose, read_models_info, read_scene_gt, write_scene_gt
@@ -44,12 +45,13 @@ def test_can_symmetry_is_a_rotation_about_z():
         assert min(abs(ang - 120), abs(ang - 240)) < 1e-3
 
 
-def test_make_models_regenerates_same_bytes(tmp_path):
+def test_make_models_regenerates(tmp_path):
+    """The committed meshes, textures and models_info are what make_models.py writes (in value)."""
     subprocess.run([sys.executable, str(ROOT / "scripts" / "make_models.py"), "--out",
                     str(tmp_path)], check=True, capture_output=True)  # fmt: skip
     for name in ("obj_000001.ply", "obj_000001.png", "obj_000002.ply", "obj_000002.png",
                  "models_info.json"):  # fmt: skip
-        assert (tmp_path / name).read_bytes() == (MODELS / name).read_bytes(), name
+        compare_file(tmp_path / name, MODELS / name)
 
 
 def test_ply_roundtrip_vertex_colours(tmp_path):

@@ -1,4 +1,4 @@
-"""``mpgpose synth``: data_samples regenerate byte for byte, layout, stereo geometry, options."""
+"""``mpgpose synth``: data_samples regenerate (by value), layout, stereo geometry, options."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from regen_compare import compare_trees
 from typer.testing import CliRunner
 
 from mpgpose.cli.main import app
@@ -16,18 +17,19 @@ ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "data_samples"
 
 
-def _files(d: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+def test_data_sample_regenerates(tmp_path, monkeypatch):
+    """The committed can_rgbd set is what `synth` makes, by decoded value (regen_compare).
 
-
-def test_data_sample_regenerates_same_bytes(tmp_path, monkeypatch):
+    Not by bytes: ray casting and numpy pick SIMD kernels by CPU, which flips a few depth
+    values by 1 mm and a few JPEG pixels by a level or two on another machine.
+    """
     monkeypatch.chdir(ROOT)
     out = tmp_path / "can_rgbd"
     res = CliRunner().invoke(app, ["synth", str(out), "--config", "configs/synth_samples.yaml",
                                    "--obj-id", "2", "--frames", "4", "--seed", "13",
                                    "--no-progress"])  # fmt: skip
     assert res.exit_code == 0, res.output
-    assert _files(out) == _files(SAMPLES / "can_rgbd")
+    compare_trees(out, SAMPLES / "can_rgbd")
 
 
 def test_data_samples_layout_and_size():

@@ -84,11 +84,20 @@ def test_teach_small_is_deterministic_and_on_surface():
 
 
 @pytest.mark.slow
-def test_teach_cli_saltbox_time_and_bytes(tmp_path):
-    """Full teach of the salt box: <= 2 minutes and byte-identical to the committed output."""
+def test_teach_cli_saltbox_time_and_regenerates(tmp_path):
+    """Full teach of the salt box: <= 2 minutes and the committed output, within tolerances.
+
+    Not byte for byte: ray casting picks SIMD kernels by CPU, which moves a few samples across a
+    clustering threshold (seen: 10800 vs 10801 clusters for both shipped objects). Same data means:
+    cluster count within 0.1 %, >= 99 % of the committed features have a regenerated one within
+    0.1 mm with a descriptor within 5 % (relative L2), and the edges equal in value.
+    """
+    from regen_compare import compare_json
+    from scipy.spatial import cKDTree
     from typer.testing import CliRunner
 
     from mpgpose.cli.main import app
+    from mpgpose.objects.features import load_features
 
     models = tmp_path / "models"
     models.mkdir()
@@ -100,6 +109,19 @@ def test_teach_cli_saltbox_time_and_bytes(tmp_path):
     assert res.exit_code == 0, res.output
     print(f"teach salt box: {dt:.1f} s")
     assert dt <= 120
-    for n in ("features.json", "features.csv", "descriptors.npy", "edges.json"):
-        a = (models / "taught" / "obj_000001" / n).read_bytes()
-        assert a == (ROOT / "models" / "taught" / "obj_000001" / n).read_bytes(), n
+    new = load_features(models / "taught" / "obj_000001")
+    ref = load_features(ROOT / "models" / "taught" / "obj_000001")
+    n_new, n_ref = len(new.positions), len(ref.positions)
+    assert abs(n_new - n_ref) <= 1e-3 * n_ref, (n_new, n_ref)
+    # Several features can share a 3-D point (other scales / views): any one within reach counts.
+    near = cKDTree(new.positions).query_ball_point(ref.positions, r=1e-4)
+    ref_norm = np.maximum(np.linalg.norm(ref.descriptors, axis=1), 1e-12)
+    found = [
+        len(js) > 0
+        and np.min(np.linalg.norm(new.descriptors[js] - ref.descriptors[i], axis=1)) / ref_norm[i]
+        <= 0.05
+        for i, js in enumerate(near)
+    ]
+    assert np.mean(found) >= 0.99, np.mean(found)
+    compare_json(models / "taught" / "obj_000001" / "edges.json",
+                 ROOT / "models" / "taught" / "obj_000001" / "edges.json")  # fmt: skip

@@ -2,7 +2,7 @@
 
 Inputs are mixture files (JSON or mixture CSV, sampled ``--samples`` times with ``--seed``) or
 sample CSVs (all their samples drawn). Figures are written atomically as PNG or SVG by the
-extension of ``-o``; the same command writes the same bytes.
+extension of ``-o``; the same command writes the same bytes on the same machine and lock.
 """
 
 from __future__ import annotations
@@ -37,7 +37,8 @@ _PLOT_HELP = (
     "With --overlay FRAME: the frame with the flags and, with --model, the model's silhouette "
     "outline at the mode pose (strong) and at --faint sampled poses (faint), projected with the "
     "camera intrinsics (--camera scene_camera.json [--im-id N], or --camera-k fx,fy,cx,cy).\n\n"
-    "Same inputs, options and --seed give the same bytes. Output format from the extension of "
+    "Same inputs, options and --seed give the same bytes (same machine and lock). "
+    "Output format from the extension of "
     "-o: .png (exactly --width-px x --height-px pixels) or .svg (same aspect).\n\n"
     "\b\nExamples:\n"
     "  mpgpose plot post.json -o flags.png --model models/ --obj-id 1\n"
@@ -121,7 +122,7 @@ def plot(
         ..., "-o", "--output", help="Figure file, .png or .svg.", show_default=False
     ),
     samples: int = typer.Option(200, "--samples", "-n", help="Samples drawn per mixture input."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the sampling (same seed, same bytes)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sampling (same seed, same samples)."),
     labels: list[str] = typer.Option(
         None, "--labels", help="Legend name per input, repeat once per input (default: stems)."
     ),

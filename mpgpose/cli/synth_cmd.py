@@ -224,7 +224,7 @@ def synth_cmd(
         help=("Show a progress bar."),
     ),
 ) -> None:
-    """Render a synthetic BOP scene (seeded, deterministic: same command, same bytes)."""
+    """Render a synthetic BOP scene (seeded: same command, same bytes on one machine and lock)."""
     from tqdm import tqdm
 
     from ..synth.scene import SynthConfig, generate_scene

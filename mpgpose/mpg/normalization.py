@@ -15,7 +15,8 @@ invariants of ``Σ_rr`` are known (see :func:`log_normalizer_terms`).
 
 Which coefficient set is used is a setting: :func:`set_coefficients` (a name under
 ``mpgpose/mpg/coefficients/`` or a YAML path), or the environment variable
-``MPGPOSE_NORMALIZER``; the default set ``"default"`` (a sinc quadrature rule) gives Z to far better than 1e-6 relative.
+``MPGPOSE_NORMALIZER``; the default set ``"default"`` (a sinc quadrature rule) gives Z to far
+better than 1e-6 relative.
 An exact reference for tests, :func:`normalizer_quadrature`, uses
 ``(1+u)⁻² = ∫₀^∞ s e^(−s) e^(−s u) ds`` and ``scipy.integrate.quad``.
 """

@@ -5,7 +5,7 @@ display, no global figure registry). A figure made with :func:`new_figure` has e
 ``width_px × height_px`` pixels in PNG at :data:`DPI`; the SVG of the same figure has the same
 aspect, ``width_px * 72 / DPI`` by ``height_px * 72 / DPI`` points. :func:`save_figure` writes
 atomically and strips everything that changes from run to run (SVG date, random SVG ids, PNG
-software tag), so the same inputs and seed give the same bytes.
+software tag), so the same inputs and seed give the same bytes on one machine and lock.
 """
 
 from __future__ import annotations

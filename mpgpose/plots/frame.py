@@ -77,7 +77,7 @@ def plot_frame_posteriors(
     out_path
         ``.png`` or ``.svg`` (written atomically).
     rng
-        Generator for all samples (same seed, same bytes).
+        Generator for all samples (same seed, same bytes on the same machine and lock).
     n_samples
         Samples of the object posterior; each feature gets ``max(20, n_samples // n_features)``.
     camera

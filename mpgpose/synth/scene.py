@@ -1,7 +1,7 @@
 """Synthetic BOP scenes: object poses, clutter, lighting, rendering, sensor noise, ground truth.
 
 Per frame ``im_id`` (its own generator seeded by ``(seed, im_id)``, so frames are independent and
-the whole scene is reproducible byte for byte):
+the whole scene is reproducible byte for byte on one machine and lock, in value elsewhere):
 
 1. each model object gets a uniformly random rotation and a position whose depth is uniform in
    ``[dist_min, dist_max]`` (m) and whose projection is uniform in the central image region;
