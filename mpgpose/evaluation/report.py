@@ -4,9 +4,10 @@ Reads the output layout of :mod:`mpgpose.io.dataset` (``OUT/status.json``, ``OUT
 ``OUT/frames/SSSSSS_IIIIII/obj_OOOOOO.{mixture.json,matches.npz}``), the dataset's
 ``scene_gt.json`` / ``scene_camera.json`` / depth images, and the object models (mesh +
 ``models_info.json``), and produces one row per (method, GT instance) plus per-object and overall
-summaries. Methods: ``mpgpose`` (the mode pose of ``results.csv``, or of the mixture's heaviest
-component when ``results.csv`` has no row), and the baselines ``pnp`` and ``kabsch_icp``
-(:mod:`.baselines`) on the same matches. The full definitions are in ``docs/evaluation.md``.
+summaries. Methods: ``mpgpose`` (the mode pose of ``results.csv``, or of the mixture's chosen
+mode, :func:`mpgpose.mpg.modes.main_mode`, when ``results.csv`` has no row), and the
+baselines ``pnp`` and ``kabsch_icp`` (:mod:`.baselines`) on the same matches. The full
+definitions are in ``docs/evaluation.md``.
 
 Which instances count: every GT instance, in every frame listed in ``status.json`` (done *and*
 failed; without a status file, every frame folder holding ``done.json``), of every object the run
@@ -28,11 +29,12 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import from_chart, matrix_to_quat, quat_to_matrix
+from ..geometry import matrix_to_quat, quat_to_matrix
 from ..io.atomic import write_text_atomic
 from ..io.bop import image_path, read_depth, read_scene_camera, read_scene_gt, read_scene_gt_info
 from ..io.dataset import RESULTS_CSV, STATUS_JSON, SUMMARY_JSON, list_scenes, object_stem
 from ..io.mixture_files import load_mixture
+from ..mpg.modes import main_mode
 from . import metrics as M
 from .baselines import kabsch_icp, load_matches, pnp_ransac, sample_surface
 from .uncertainty import COVERAGE_LEVELS, NOMINAL_LEVELS, calibration_curve, hdr_coverage, nll
@@ -297,11 +299,9 @@ def _assign(method, sid, iid, obj_id, gts, model, K, mspd_scale, R, t, extra) ->
 
 
 def _mixture_mode(mix) -> tuple[np.ndarray, np.ndarray] | None:
-    if len(mix) == 0:
-        return None
-    k = int(np.argmax(mix.log_weight))
-    q = from_chart(mix.tangent[k], mix.mean[k, :3])
-    return quat_to_matrix(q), mix.mean[k, 3:].copy()
+    """``(R, t)`` of the chosen mode (:func:`mpgpose.mpg.modes.main_mode`), as ``results.csv``."""
+    mode = main_mode(mix)
+    return None if mode is None else (quat_to_matrix(mode.q), mode.t.copy())
 
 
 def evaluate_run(

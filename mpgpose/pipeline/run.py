@@ -45,7 +45,9 @@ from ..errors import InputError, MpgposeError
 from ..io.atomic import write_bytes_atomic, write_text_atomic
 from ..io.dataset import RESULTS_CSV, STATUS_JSON, SUMMARY_JSON, frame_dir, list_scenes
 from .frames import FrameConfig, LoadedFrame, SceneFrames, load_single_frame
+from .interrupts import GracefulStop, RunInterrupted
 from .regions import read_detections
+from .run_folder import FINGERPRINT_JSON, RunFolder, fingerprint_digest, make_fingerprint
 
 MM = 1000.0
 DONE_JSON = "done.json"
@@ -66,10 +68,14 @@ class Estimator:
         ``(frame, models, cfg, rng) -> list[ObjectEstimate]``.
     load_config
         ``(path or None) -> cfg`` (defaults for None).
+    fingerprint
+        ``cfg -> JSON-able``: the settings that change results, for the run folder's
+        fingerprint (:mod:`mpgpose.pipeline.run_folder`); None: the whole config.
     """
 
     estimate_frame: Callable
     load_config: Callable
+    fingerprint: Callable | None = None
 
 
 def default_estimator() -> Estimator:
@@ -122,6 +128,7 @@ class RunOptions:
     progress: bool = True
     scheduler: str | None = None
     scheduler_file: Path | None = None
+    force: bool = False
 
 
 class FrameFailed(Exception):
@@ -222,19 +229,19 @@ def mixture_to_frame(m, R_out_cam: np.ndarray):
 
 
 def mode_pose(m) -> tuple[float, np.ndarray, np.ndarray] | None:
-    """``(weight, R (3,3), t (3,) m)`` of the heaviest component's mean pose; None if none.
+    """``(mass, R (3,3), t (3,) m)`` of the mixture's chosen mode; None without components.
 
-    The mean pose is the chart point ``from_chart(tangent, mean[:3])`` (tangent point ⊗ mean
-    offset) with translation ``mean[3:]``.
+    The mode and its mass follow :func:`mpgpose.mpg.modes.main_mode` (components within
+    Mahalanobis distance 2 of the heaviest one counted together; ``docs/outputs.md``); the pose
+    is the heaviest member's mean pose ``from_chart(tangent, mean[:3])``, ``mean[3:]``.
     """
-    from ..geometry import from_chart, quat_to_matrix
+    from ..geometry import quat_to_matrix
+    from ..mpg.modes import main_mode
 
-    if len(m) == 0:
+    mode = main_mode(m)
+    if mode is None:
         return None
-    w = m.weights
-    k = int(np.argmax(w))
-    q = from_chart(m.tangent[k], m.mean[k, :3])
-    return float(w[k]), quat_to_matrix(q), m.mean[k, 3:].copy()
+    return mode.mass, quat_to_matrix(mode.q), mode.t.copy()
 
 
 def _num(x: float) -> str:
@@ -484,7 +491,8 @@ class SerialExecutor:
 
     Every executor has the same interface: ``results(jobs)`` yields ``(job, record)`` of
     :func:`compute_frame` as frames finish (any order), ``stop()`` drops the frames not
-    started yet (frames in flight are still yielded), ``close()`` releases resources.
+    started yet (frames in flight are still yielded), ``abort()`` drops the frames in flight
+    too (an interrupted run), ``close()`` releases resources.
     """
 
     def __init__(self, payload: dict, models: dict):
@@ -500,8 +508,21 @@ class SerialExecutor:
     def stop(self) -> None:
         self._stopped = True
 
+    def abort(self) -> None:
+        self._stopped = True  # the frame in flight was cut by the signal itself
+
     def close(self) -> None:
         _STATE.clear()
+
+
+def _init_pool_process(payload: dict) -> None:
+    """Pool worker initializer: leave SIGINT/SIGTERM to the parent, which stops the run (a
+    terminal's Ctrl-C reaches every process of the group) and ends the workers itself."""
+    import signal
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_IGN)
+    _init_process(payload)
 
 
 class PoolExecutor:
@@ -512,7 +533,8 @@ class PoolExecutor:
         from concurrent.futures import ProcessPoolExecutor
 
         self._ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"),
-                                       initializer=_init_process, initargs=(payload,))  # fmt: skip
+                                       initializer=_init_pool_process,
+                                       initargs=(payload,))  # fmt: skip
         self._futs: dict = {}
 
     def results(self, jobs: list[FrameJob]):
@@ -526,6 +548,13 @@ class PoolExecutor:
     def stop(self) -> None:
         for f in self._futs:
             f.cancel()
+
+    def abort(self) -> None:
+        """Cancel the frames not started and kill the workers (they ignore SIGINT/SIGTERM)."""
+        self.stop()
+        procs = getattr(self._ex, "_processes", None) or {}  # pid -> Process (CPython)
+        for p in list(procs.values()):
+            p.kill()
 
     def close(self) -> None:
         self._ex.shutdown(wait=True, cancel_futures=True)
@@ -661,7 +690,10 @@ def _stats(x: list[float]) -> dict:
 
 
 def _write_run_files(out: Path, opts: RunOptions, records: dict, skipped: set, n_planned: int,
-                     est_cfg, frame_cfg: FrameConfig, wall_s: float) -> dict:  # fmt: skip
+                     est_cfg, frame_cfg: FrameConfig, wall_s: float, fingerprint: str,
+                     interrupted: str | None = None) -> dict:  # fmt: skip
+    """Rebuild ``results.csv``, ``status.json`` and ``summary.json`` from ``OUT`` and this
+    run's records; ``interrupted``: the signal that stopped the run (``SIGINT``/``SIGTERM``)."""
     finished = _finished_frames(out)
     write_text_atomic(out / RESULTS_CSV, results_csv_text(finished))
     status = _old_status(out)
@@ -707,6 +739,8 @@ def _write_run_files(out: Path, opts: RunOptions, records: dict, skipped: set, n
         "plots": opts.plots,
         "max_frames": opts.max_frames,
         "im_ids": opts.im_ids or None,
+        "force": opts.force,
+        "fingerprint": {"file": FINGERPRINT_JSON, "sha256": fingerprint},
         "frames": frame_cfg.to_dict(),
         "estimator": _plain(est_cfg),
     }  # fmt: skip
@@ -729,6 +763,7 @@ def _write_run_files(out: Path, opts: RunOptions, records: dict, skipped: set, n
             "reasoning_s": _stats([r["reasoning_s"] for r in done_now]),
         },
         "mode_weight": _stats(weights),
+        "interrupted": interrupted,
         "failures": [{"scene_id": r["scene_id"], "im_id": r["im_id"], "reason": r["reason"]}
                      for r in failed_now],
         "settings": settings,

@@ -5,8 +5,9 @@ feature pose ``T_cam_feat``; camera frame, metres, quaternions wxyz), where they
 label and a kind (``"object"``: silver-blue poles, ``"feature"``: green poles), and the *mode
 pose* at which the model and the strong outline are drawn:
 
-- for a mixture, the mean pose of its heaviest projected Gaussian (tangent point moved by the
-  component's mean, DESIGN §1); with no components (uniform only) there is no mode;
+- for a mixture, the pose of its chosen mode (:func:`mpgpose.mpg.modes.main_mode`: the mean
+  pose of its heaviest projected Gaussian, DESIGN §1, the same pose as ``results.csv``); with no
+  components (uniform only) there is no mode;
 - for a sample file, the sample with the largest kernel density among the samples
   (Gaussian kernel, 1 cm in translation and 5° in rotation), a medoid-like choice that stays on
   one mode of a multi-modal cloud.
@@ -20,9 +21,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..geometry import from_chart, quat_distance
+from ..geometry import quat_distance
 from ..io.mixture_files import load_mixture, load_samples
 from ..mpg.mixture import MPG
+from ..mpg.modes import main_mode
 
 KINDS = ("object", "feature")
 _MODE_KERNEL_T = 0.01  # metres
@@ -77,12 +79,10 @@ class PoseSet:
 
 
 def mixture_mode(m: MPG) -> tuple[np.ndarray, np.ndarray] | None:
-    """Mean pose ``(q (4,), t (3,))`` of the heaviest component; None for a uniform-only mixture."""
-    if len(m) == 0:
-        return None
-    k = int(np.argmax(m.log_weight))
-    q = from_chart(m.tangent[k], m.mean[k, :3])
-    return q / np.linalg.norm(q), m.mean[k, 3:].copy()
+    """Pose ``(q (4,), t (3,))`` of the chosen mode (:func:`mpgpose.mpg.modes.main_mode`, as
+    ``results.csv``); None for a uniform-only mixture."""
+    mode = main_mode(m)
+    return None if mode is None else (mode.q, mode.t)
 
 
 def samples_mode(q: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:

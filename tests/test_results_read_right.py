@@ -1,0 +1,96 @@
+"""Issue 11 §5: results that read right (mode score, ADD-S on all vertices, BOP export, --help,
+teach --obj-id)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mpgpose.mpg import MPG
+from mpgpose.mpg.modes import MODE_RADIUS, main_mode, mixture_modes
+
+
+# ---------------------------------------------------------------------- modes
+def _wxyz(rot: Rotation) -> np.ndarray:
+    return np.roll(rot.as_quat(), 1, axis=-1)
+
+
+def _rot(q_wxyz) -> Rotation:
+    return Rotation.from_quat(np.roll(np.asarray(q_wxyz, float), -1, axis=-1))
+
+
+def _random_cov(rng, rot_sd, trans_sd) -> np.ndarray:
+    A = rng.standard_normal((6, 6)) * 0.3 + np.eye(6)
+    D = np.diag([rot_sd] * 3 + [trans_sd] * 3)
+    return D @ (A @ A.T) @ D / 3.0
+
+
+def _pose_at(p_s, mu_s, r):
+    """Mean pose whose residual in the chart at ``p_s`` is ``r`` (independent of to_chart).
+
+    The Gibbs vector ``x`` is ``tan(θ/2)·axis`` of the relative rotation ``p_s⁻¹ q``, so
+    ``q = p_s · R(axis, 2·atan|x|)`` (scipy's rotation vectors).
+    """
+    x = mu_s[:3] + r[:3]
+    ang = 2.0 * np.arctan(np.linalg.norm(x))
+    rel = Rotation.from_rotvec(ang * x / np.linalg.norm(x))
+    return _wxyz(_rot(p_s) * rel), mu_s[3:] + r[3:]
+
+
+def test_modes_group_by_mahalanobis_radius_and_choose_by_mass():
+    rng = np.random.default_rng(11)
+    p_a = _wxyz(Rotation.random(random_state=3))
+    mu_a = np.r_[0.01, -0.004, 0.006, 0.10, -0.05, 0.90]
+    cov_a = _random_cov(rng, 0.008, 0.0007)
+    L = np.linalg.cholesky(cov_a)
+
+    def at_distance(d):
+        u = rng.standard_normal(6)
+        return _pose_at(p_a, mu_a, L @ (u / np.linalg.norm(u)) * d)
+
+    q_in, t_in = at_distance(0.95 * MODE_RADIUS)  # joins the seed's mode
+    q_out, t_out = at_distance(1.05 * MODE_RADIUS)  # its own mode
+    flip = _wxyz(_rot(p_a) * Rotation.from_rotvec([np.pi, 0, 0]))  # 180°: a symmetry flip
+    tangent = np.stack([p_a, q_in, q_out, flip, _wxyz(Rotation.random(random_state=5))])
+    mean = np.zeros((5, 6))
+    mean[0] = mu_a
+    mean[1, 3:], mean[2, 3:] = t_in, t_out  # mean rotation = tangent point (chart offset 0)
+    mean[3, 3:] = mu_a[3:]
+    mean[4, 3:] = [0.3, 0.1, 1.2]
+    cov = np.stack([cov_a] + [_random_cov(rng, 0.01, 0.001) for _ in range(4)])
+    w = np.array([0.30, 0.25, 0.05, 0.33, 0.02])
+    m = MPG.from_weights(tangent, mean, cov, w, uniform_weight=0.05, box=([-1] * 3, [1, 1, 2]))
+    wn = w / (w.sum() + 0.05)  # weights normalized with the uniform
+
+    modes = mixture_modes(m)
+    assert [mo.seed for mo in modes] == [0, 3, 2, 4]
+    np.testing.assert_array_equal(modes[0].members, [0, 1])
+    np.testing.assert_allclose([mo.mass for mo in modes],
+                               [wn[0] + wn[1], wn[3], wn[2], wn[4]], rtol=1e-12)  # fmt: skip
+    assert sum(mo.mass for mo in modes) == pytest.approx(1 - m.uniform_weight, rel=1e-12)
+    # chosen by mass (0.55) although component 3 (0.33) is the heaviest single one; pose = seed's
+    best = main_mode(m)
+    assert best.seed == 0 and best.mass == pytest.approx(0.55, rel=1e-12)
+    q0 = _rot(p_a) * Rotation.from_rotvec(
+        2 * np.arctan(np.linalg.norm(mu_a[:3])) * mu_a[:3] / np.linalg.norm(mu_a[:3])
+    )
+    assert (q0.inv() * _rot(best.q)).magnitude() < 1e-9
+    np.testing.assert_allclose(best.t, mu_a[3:], atol=1e-15)
+
+
+def test_mode_pose_and_empty_mixture():
+    from mpgpose.pipeline import run as run_mod
+
+    m = MPG.uniform(([-1] * 3, [1] * 3))
+    assert main_mode(m) is None and mixture_modes(m) == [] and run_mod.mode_pose(m) is None
+    # two components 0.5° and 0.5 mm apart with ~1° / 1 mm spreads: one mode, mass summed
+    p = _wxyz(Rotation.random(random_state=7))
+    p2 = _wxyz(_rot(p) * Rotation.from_rotvec(np.deg2rad(0.5) * np.array([0.6, 0.8, 0])))
+    cov = np.diag([np.deg2rad(1.0) / 2] * 3 + [0.001] * 3) ** 2
+    m = MPG.from_weights([p, p2], [[0, 0, 0, 0, 0, 1], [0, 0, 0, 0.0005, 0, 1]], [cov, cov],
+                         [0.52, 0.48])  # fmt: skip
+    score, R, t = run_mod.mode_pose(m)
+    assert score == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_allclose(R, _rot(p).as_matrix(), atol=1e-12)
+    np.testing.assert_allclose(t, [0, 0, 1], atol=1e-15)
