@@ -41,5 +41,13 @@ class InputError(MpgposeError, ValueError):
         return InputError(self.message, file=str(file), field=self.field)
 
 
+class OutputError(InputError):
+    """An output cannot be written (a file where a folder should be, no permission, full disk).
+
+    Reported like bad input (one line naming the file, exit code 2): it is for the user to fix,
+    and nothing half-written is left behind.
+    """
+
+
 class ValidationError(InputError):
     """A distribution's parameters violate their invariants (non-unit quaternion, non-PSD, ...)."""

@@ -28,6 +28,7 @@ import numpy as np
 
 from ..errors import InputError
 from .atomic import write_text_atomic
+from .images import check_image_file
 from .jsonfile import read_json
 
 MM = 1000.0
@@ -79,6 +80,57 @@ def _floats(v, n: int, path: Path, fld: str) -> np.ndarray:
     return a
 
 
+def _im_key(k: str, path: Path) -> int:
+    """A top-level key of a BOP scene file: a non-negative integer image id in a string."""
+    if not (isinstance(k, str) and k.strip().isdigit()):
+        raise InputError("expected an image id (a non-negative integer) as key",
+                         file=str(path), field=repr(k))  # fmt: skip
+    return int(k)
+
+
+def _mapping(e, path: Path, fld: str) -> dict:
+    if not isinstance(e, dict):
+        raise InputError(f"expected a JSON object, got {type(e).__name__}", file=str(path),
+                         field=fld)  # fmt: skip
+    return e
+
+
+def positive_number(v, path: str | Path | None, fld: str, unit: str = "") -> float:
+    """``v`` as a finite float > 0, else an :class:`InputError` naming ``fld``."""
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        x = math.nan
+    if isinstance(v, bool) or not (math.isfinite(x) and x > 0):
+        raise InputError(f"expected a finite number > 0{unit}, got {v!r}",
+                         file=None if path is None else str(path), field=fld)  # fmt: skip
+    return x
+
+
+def check_intrinsics(K: np.ndarray, file: str | None, field: str) -> np.ndarray:
+    """Check a (3, 3) pinhole matrix ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` (pixels).
+
+    ``fx`` and ``fy`` must be > 0 (a negative or zero focal length mirrors or collapses the
+    image and still "works", giving wrong poses), the other entries finite, the last row
+    ``0 0 1`` and ``K[1, 0]`` zero. Returns ``K`` as float64; raises :class:`InputError`
+    naming ``file`` and ``field`` otherwise.
+    """
+    try:
+        K = np.asarray(K, np.float64).reshape(3, 3)
+    except (TypeError, ValueError):
+        raise InputError("expected 9 numbers (row-major 3x3)", file=file, field=field) from None
+    if not np.all(np.isfinite(K)):
+        raise InputError("expected finite numbers", file=file, field=field)
+    for name, v in (("fx", K[0, 0]), ("fy", K[1, 1])):
+        if not v > 0:
+            raise InputError(f"focal length {name} must be > 0 (pixels), got {v:g}", file=file,
+                             field=field)  # fmt: skip
+    if K[1, 0] != 0 or not np.allclose(K[2], [0, 0, 1], rtol=0, atol=1e-9):
+        raise InputError("not a pinhole matrix: expected [fx, s, cx, 0, fy, cy, 0, 0, 1]",
+                         file=file, field=field)  # fmt: skip
+    return K
+
+
 # ---------------------------------------------------------------------- cameras
 @dataclass
 class CameraInfo:
@@ -107,15 +159,18 @@ def read_scene_camera(path: str | Path) -> dict[int, CameraInfo]:
     path = Path(path)
     out: dict[int, CameraInfo] = {}
     for k, e in _load_json(path).items():
+        iid = _im_key(k, path)
+        e = _mapping(e, path, str(k))
         if "cam_K" not in e:
-            raise InputError("missing cam_K", file=str(path), field=f"{k}.cam_K")
-        K = _floats(e["cam_K"], 9, path, f"{k}.cam_K").reshape(3, 3)
+            raise InputError("missing cam_K (9 numbers, row-major)", file=str(path),
+                             field=f"{k}.cam_K")  # fmt: skip
+        K = check_intrinsics(_floats(e["cam_K"], 9, path, f"{k}.cam_K"), str(path), f"{k}.cam_K")
         extra = {kk: vv for kk, vv in e.items() if kk not in ("cam_K", "depth_scale", "baseline")}
         b = e.get("baseline")
-        out[int(k)] = CameraInfo(
+        out[iid] = CameraInfo(
             K=K,
-            depth_scale=float(e.get("depth_scale", 1.0)),
-            baseline=None if b is None else float(b) / MM,
+            depth_scale=positive_number(e.get("depth_scale", 1.0), path, f"{k}.depth_scale"),
+            baseline=None if b is None else positive_number(b, path, f"{k}.baseline", " (mm)") / MM,
             extra=extra,
         )
     return out
@@ -167,19 +222,33 @@ def read_scene_gt(path: str | Path) -> dict[int, list[GtPose]]:
     path = Path(path)
     out: dict[int, list[GtPose]] = {}
     for k, lst in _load_json(path).items():
+        iid = _im_key(k, path)
         if not isinstance(lst, list):
             raise InputError("expected a list of instances", file=str(path), field=str(k))
         poses = []
         for j, e in enumerate(lst):
             f = f"{k}[{j}]"
+            e = _mapping(e, path, f)
             for key in ("cam_R_m2c", "cam_t_m2c", "obj_id"):
                 if key not in e:
                     raise InputError(f"missing {key}", file=str(path), field=f"{f}.{key}")
             R = _floats(e["cam_R_m2c"], 9, path, f"{f}.cam_R_m2c").reshape(3, 3)
             t = _floats(e["cam_t_m2c"], 3, path, f"{f}.cam_t_m2c") / MM
-            poses.append(GtPose(obj_id=int(e["obj_id"]), R_cam_obj=R, t_cam_obj=t))
-        out[int(k)] = poses
+            poses.append(GtPose(obj_id=obj_id_value(e["obj_id"], path, f"{f}.obj_id"),
+                                R_cam_obj=R, t_cam_obj=t))  # fmt: skip
+        out[iid] = poses
     return out
+
+
+def obj_id_value(v, path: str | Path | None, fld: str) -> int:
+    """``v`` as an object id (a non-negative integer; ``3.0`` is accepted), else InputError."""
+    ok = isinstance(v, int | np.integer) and not isinstance(v, bool)
+    if isinstance(v, float) and v.is_integer():
+        ok, v = True, int(v)
+    if not ok or v < 0:
+        raise InputError(f"expected an object id (an integer >= 0), got {v!r}",
+                         file=None if path is None else str(path), field=fld)  # fmt: skip
+    return int(v)
 
 
 def write_scene_gt(path: str | Path, gt: dict[int, list[GtPose]]) -> None:
@@ -200,7 +269,12 @@ def write_scene_gt(path: str | Path, gt: dict[int, list[GtPose]]) -> None:
 def read_scene_gt_info(path: str | Path) -> dict[int, list[dict]]:
     """Read ``scene_gt_info.json`` ({im_id: [{bbox_obj, bbox_visib, px_count_*, visib_fract}]})."""
     path = Path(path)
-    return {int(k): list(v) for k, v in _load_json(path).items()}
+    out = {}
+    for k, v in _load_json(path).items():
+        if not isinstance(v, list):
+            raise InputError("expected a list of instances", file=str(path), field=str(k))
+        out[_im_key(k, path)] = [_mapping(e, path, f"{k}[{j}]") for j, e in enumerate(v)]
+    return out
 
 
 def write_scene_gt_info(path: str | Path, info: dict[int, list[dict]]) -> None:
@@ -214,11 +288,15 @@ def read_depth(path: str | Path, depth_scale: float) -> np.ndarray:
     import cv2
 
     path = Path(path)
+    check_image_file(path, depth=True)
     d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if d is None:
         raise InputError("cannot read depth image", file=str(path))
     if d.ndim != 2:
         raise InputError(f"depth image must be single-channel, got shape {d.shape}", file=str(path))
+    if d.dtype != np.uint16:
+        raise InputError(f"depth image is {d.dtype}; expected uint16 (BOP depth, depth_mm = "
+                         f"value * depth_scale)", file=str(path))  # fmt: skip
     return d.astype(np.float64) * float(depth_scale) / MM
 
 
@@ -318,10 +396,21 @@ def write_models_info(path: str | Path, infos: dict[int, ModelInfo]) -> None:
 
 # ---------------------------------------------------------------------- layout helpers
 def image_path(scene_dir: str | Path, kind: str, im_id: int) -> Path:
-    """Path of image ``im_id`` of ``kind`` (rgb, depth, left, right, gray, ...): .png or .jpg."""
+    """Path of image ``im_id`` of ``kind`` (rgb, depth, left, right, gray, ...): .png or .jpg.
+
+    When the file does not exist, the path returned (to be reported as missing) has the
+    extension the folder's other images have (``.png`` if it has none), not always ``.png``.
+    """
     d = Path(scene_dir) / kind
-    for ext in (".png", ".jpg", ".jpeg", ".tif"):
+    for ext in IMAGE_EXTENSIONS:
         p = d / f"{im_id:06d}{ext}"
         if p.is_file():
             return p
-    return d / f"{im_id:06d}.png"
+    ext = ".png"
+    if d.is_dir():
+        found = next((p.suffix for p in d.iterdir() if p.suffix.lower() in IMAGE_EXTENSIONS), None)
+        ext = found or ext
+    return d / f"{im_id:06d}{ext}"
+
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif")

@@ -34,8 +34,16 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..io.bop import CameraInfo, image_path, read_depth, read_scene_camera
+from ..io.bop import (
+    CameraInfo,
+    check_intrinsics,
+    image_path,
+    positive_number,
+    read_depth,
+    read_scene_camera,
+)
 from ..io.camera_file import read_camera_mapping
+from ..io.images import check_image_file
 from ..perception.stereo import StereoCalibration, StereoConfig
 from .regions import Detection, regions_from_detections, regions_from_gt_info
 from .types import Frame
@@ -43,6 +51,7 @@ from .types import Frame
 MM = 1000.0
 SOURCES = ("auto", "rgbd", "stereo")
 RAW_STEREO_KEYS = ("K1", "K2", "R", "T")
+FOCAL_KEYS = ("fx", "fy", "cx", "cy")
 
 
 # ---------------------------------------------------------------------- configuration
@@ -186,11 +195,10 @@ class LoadedFrame:
 
 # ---------------------------------------------------------------------- low-level readers
 def read_color(path: Path) -> np.ndarray:
-    """(H, W, 3) uint8 BGR image (OpenCV order)."""
+    """(H, W, 3) uint8 BGR image (OpenCV order); a truncated file is an :class:`InputError`."""
     import cv2
 
-    if not Path(path).is_file():
-        raise InputError("image not found", file=str(path))
+    check_image_file(path)  # OpenCV would decode a truncated JPEG with only a warning
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise InputError("cannot read image", file=str(path))
@@ -239,9 +247,9 @@ def raw_calibration(entry: dict, where: str, file: str | None) -> StereoCalibrat
 
     opt = {k: (nums(k, None) if k in entry else np.zeros(0)) for k in ("D1", "D2")}
     return StereoCalibration(
-        K1=nums("K1", 9).reshape(3, 3),
+        K1=check_intrinsics(nums("K1", 9), file, f"{where}K1"),
         D1=opt["D1"],
-        K2=nums("K2", 9).reshape(3, 3),
+        K2=check_intrinsics(nums("K2", 9), file, f"{where}K2"),
         D2=opt["D2"],
         R=nums("R", 9).reshape(3, 3),
         T=nums("T", 3) / MM,
@@ -251,34 +259,38 @@ def raw_calibration(entry: dict, where: str, file: str | None) -> StereoCalibrat
 def read_camera_file(path: str | Path) -> tuple[CameraInfo, StereoCalibration | None]:
     """Read a single-frame ``--camera`` file (JSON or YAML).
 
-    Keys: ``cam_K`` (9 numbers, row-major), optional ``depth_scale`` (default 1), ``baseline``
-    (mm, rectified stereo) or ``K1, D1, K2, D2, R, T`` (raw stereo; T in mm). A BOP
-    ``scene_camera.json`` holding one entry is accepted too.
+    Keys: ``cam_K`` (9 numbers, row-major) or ``fx, fy, cx, cy`` (pixels), optional
+    ``depth_scale`` (default 1), ``baseline`` (mm, rectified stereo) or ``K1, D1, K2, D2, R, T``
+    (raw stereo; T in mm). A BOP ``scene_camera.json`` holding one entry is accepted too. The
+    pinhole matrix is checked by :func:`~mpgpose.io.bop.check_intrinsics` (fx, fy > 0).
     """
     path = Path(path)
     data, prefix = read_camera_mapping(path)
     calib = raw_calibration(data, prefix, str(path))
-    if "cam_K" not in data:
-        if calib is None:
-            raise InputError("missing cam_K", file=str(path), field=prefix + "cam_K")
+    focal = [k for k in FOCAL_KEYS if k in data]
+    if "cam_K" in data:
+        K = check_intrinsics(data["cam_K"], str(path), prefix + "cam_K")
+    elif focal:
+        if len(focal) < len(FOCAL_KEYS):
+            missing = [k for k in FOCAL_KEYS if k not in data]
+            raise InputError(f"missing {', '.join(missing)} (the intrinsics are fx, fy, cx, cy "
+                             f"in pixels, or cam_K)", file=str(path),
+                             field=prefix + missing[0])  # fmt: skip
+        try:
+            fx, fy, cx, cy = (float(data[k]) for k in FOCAL_KEYS)
+        except (TypeError, ValueError):
+            raise InputError("fx, fy, cx, cy must be numbers (pixels)", file=str(path),
+                             field=prefix + "fx") from None  # fmt: skip
+        K = check_intrinsics([fx, 0, cx, 0, fy, cy, 0, 0, 1], str(path), prefix + "fx/fy/cx/cy")
+    elif calib is not None:
         K = calib.K1
     else:
-        try:
-            K = np.asarray(data["cam_K"], np.float64).reshape(3, 3)
-        except (TypeError, ValueError):
-            raise InputError("expected 9 numbers", file=str(path), field=prefix + "cam_K") from None
-        if not np.all(np.isfinite(K)):
-            raise InputError("expected finite numbers", file=str(path), field=prefix + "cam_K")
-    try:
-        ds = float(data.get("depth_scale", 1.0))
-        b = data.get("baseline")
-        b = None if b is None else float(b) / MM
-    except (TypeError, ValueError):
-        raise InputError("depth_scale and baseline must be numbers", file=str(path)) from None
-    if not ds > 0:
-        raise InputError("must be > 0", file=str(path), field=prefix + "depth_scale")
-    if b is not None and not b > 0:
-        raise InputError("must be > 0 (mm)", file=str(path), field=prefix + "baseline")
+        raise InputError(f"missing cam_K: expected cam_K (9 numbers, row-major) or fx, fy, cx, "
+                         f"cy (pixels); found keys {sorted(map(str, data))}", file=str(path),
+                         field=prefix + "cam_K")  # fmt: skip
+    ds = positive_number(data.get("depth_scale", 1.0), path, prefix + "depth_scale")
+    b = data.get("baseline")
+    b = None if b is None else positive_number(b, path, prefix + "baseline", " (mm)") / MM
     return CameraInfo(K=K, depth_scale=ds, baseline=b), calib
 
 
@@ -292,11 +304,7 @@ def rgbd_frame(
     im_id: int = 0,
 ) -> LoadedFrame:
     """Frame from a colour image and a depth image (depth sd from ``cfg.depth_noise``)."""
-    bgr = read_color(rgb_path)
-    depth = read_depth_m(depth_path, cam.depth_scale)
-    if depth.shape != bgr.shape[:2]:
-        raise InputError(f"depth is {depth.shape[1]}x{depth.shape[0]} but the colour image "
-                         f"{bgr.shape[1]}x{bgr.shape[0]}", file=str(depth_path))  # fmt: skip
+    bgr, depth = _rgbd_images(Path(rgb_path), Path(depth_path), cam)
     frame = Frame(scene_id=scene_id, im_id=im_id, rgb=_bgr_to_rgb(bgr), depth=depth,
                   depth_sd=cfg.depth_noise.sd(depth), K=np.array(cam.K, np.float64),
                   source="rgbd")  # fmt: skip
@@ -315,10 +323,7 @@ def stereo_frame(
     """Frame from a stereo pair: rectified (``cam.K``, ``cam.baseline``) or raw (``calib``)."""
     from ..perception.stereo import rectify_pair, stereo_depth
 
-    L, R = read_color(left_path), read_color(right_path)
-    if L.shape != R.shape:
-        raise InputError(f"right image is {R.shape[1]}x{R.shape[0]} but the left "
-                         f"{L.shape[1]}x{L.shape[0]}", file=str(right_path))  # fmt: skip
+    L, R = _stereo_images(Path(left_path), Path(right_path))
     R_out = np.eye(3)
     if calib is not None:
         rp = rectify_pair(L, R, calib, alpha=cfg.rectify_alpha)
@@ -351,19 +356,74 @@ def load_single_frame(
     im_id: int = 0,
 ) -> LoadedFrame:
     """One frame from files: ``rgb`` + ``depth`` or ``left`` + ``right``, and a camera file."""
-    cam, calib = read_camera_file(camera)
+    kind, cam, calib = _single_camera(camera, rgb, depth, left, right)
+    if kind == "rgbd":
+        return rgbd_frame(Path(rgb), Path(depth), cam, cfg, scene_id, im_id)
+    return stereo_frame(Path(left), Path(right), cam, calib, cfg, scene_id, im_id)
+
+
+def check_single_frame(
+    camera: Path,
+    *,
+    rgb: Path | None = None,
+    depth: Path | None = None,
+    left: Path | None = None,
+    right: Path | None = None,
+) -> None:
+    """Every check of :func:`load_single_frame` without building the frame (no stereo
+    matching): which files are given, the camera file, the images (decoded) and their sizes.
+    Raises :class:`InputError`; run before anything is written."""
+    kind, cam, _ = _single_camera(camera, rgb, depth, left, right)
+    if kind == "rgbd":
+        _rgbd_images(Path(rgb), Path(depth), cam)
+    else:
+        _stereo_images(Path(left), Path(right))
+
+
+def single_frame_kind(rgb, depth, left, right) -> str:
+    """``"rgbd"`` (``rgb`` and ``depth`` given) or ``"stereo"`` (``left`` and ``right``); any
+    other combination of the single-frame files is an :class:`InputError`."""
+    if (rgb is not None or depth is not None) and (left is not None or right is not None):
+        raise InputError("give --rgb/--depth (RGB-D) or --left/--right (stereo), not both",
+                         field="--left" if left is not None else "--right")  # fmt: skip
     if rgb is not None or depth is not None:
         if rgb is None or depth is None:
             raise InputError("an RGB-D frame needs both --rgb and --depth",
                              field="--rgb" if rgb is None else "--depth")  # fmt: skip
-        return rgbd_frame(Path(rgb), Path(depth), cam, cfg, scene_id, im_id)
+        return "rgbd"
     if left is None or right is None:
-        raise InputError("a stereo frame needs both --left and --right",
+        raise InputError("a single frame needs --rgb and --depth or --left and --right",
                          field="--left" if left is None else "--right")  # fmt: skip
-    if calib is None and cam.baseline is None:
+    return "stereo"
+
+
+def _single_camera(camera, rgb, depth, left, right):
+    """``(kind, CameraInfo, StereoCalibration or None)`` of a single frame, checked."""
+    kind = single_frame_kind(rgb, depth, left, right)
+    cam, calib = read_camera_file(camera)
+    if kind == "stereo" and calib is None and cam.baseline is None:
         raise InputError("stereo needs baseline (mm) or K1/K2/R/T", file=str(camera),
                          field="baseline")  # fmt: skip
-    return stereo_frame(Path(left), Path(right), cam, calib, cfg, scene_id, im_id)
+    return kind, cam, calib
+
+
+def _rgbd_images(rgb_path: Path, depth_path: Path, cam: CameraInfo):
+    """``(bgr (H, W, 3) uint8, depth (H, W) m)`` of an RGB-D pair of the same size."""
+    bgr = read_color(rgb_path)
+    depth = read_depth_m(depth_path, cam.depth_scale)
+    if depth.shape != bgr.shape[:2]:
+        raise InputError(f"depth is {depth.shape[1]}x{depth.shape[0]} but the colour image "
+                         f"{bgr.shape[1]}x{bgr.shape[0]}", file=str(depth_path))  # fmt: skip
+    return bgr, depth
+
+
+def _stereo_images(left_path: Path, right_path: Path):
+    """``(left, right)`` BGR images of a stereo pair of the same size."""
+    L, R = read_color(left_path), read_color(right_path)
+    if L.shape != R.shape:
+        raise InputError(f"right image is {R.shape[1]}x{R.shape[0]} but the left "
+                         f"{L.shape[1]}x{L.shape[0]}", file=str(right_path))  # fmt: skip
+    return L, R
 
 
 # ---------------------------------------------------------------------- scene folders
@@ -463,6 +523,25 @@ class SceneFrames:
                     image_path(self.dir, "depth", im_id)]  # fmt: skip
         return [image_path(self.dir, "left", im_id), image_path(self.dir, "right", im_id)]
 
+    def check_inputs(self, im_id: int) -> None:
+        """Check, without decoding, the files frame ``im_id`` reads (exist, complete, 16-bit
+        depth: :func:`~mpgpose.io.images.check_image_file`) and, for stereo, its geometry."""
+        paths = self.input_paths(im_id)
+        for p, is_depth in zip(paths, (False, self.source == "rgbd"), strict=True):
+            check_image_file(p, depth=is_depth)
+        if self.source == "stereo":
+            self._stereo_calibration(im_id)
+
+    def _stereo_calibration(self, im_id: int):
+        """The raw calibration of image ``im_id`` (None for a rectified pair with a baseline)."""
+        cam = self.cameras[im_id]
+        file = str(self.dir / "scene_camera.json")
+        calib = raw_calibration(cam.extra, f"{im_id}.", file)
+        if calib is None and (cam.baseline is None or not cam.baseline > 0):
+            raise InputError("stereo needs baseline (mm) or K1/K2/R/T", file=file,
+                             field=f"{im_id}.baseline")  # fmt: skip
+        return calib
+
     def objects(self, im_id: int, available: list[int], only: list[int] | None = None) -> list[int]:
         """Objects to estimate in image ``im_id``: scene_gt ids, else detection ids, else all
         ``available``; intersected with ``available`` and ``only``; ascending, unique."""
@@ -498,11 +577,7 @@ class SceneFrames:
         if self.source == "rgbd":
             lf = rgbd_frame(*self.input_paths(im_id), cam, self.cfg, self.scene_id, im_id)
         else:
-            calib = raw_calibration(cam.extra, f"{im_id}.", str(self.dir / "scene_camera.json"))
-            if calib is None and (cam.baseline is None or not cam.baseline > 0):
-                raise InputError("stereo needs baseline (mm) or K1/K2/R/T",
-                                 file=str(self.dir / "scene_camera.json"),
-                                 field=f"{im_id}.baseline")  # fmt: skip
+            calib = self._stereo_calibration(im_id)
             lf = stereo_frame(*self.input_paths(im_id), cam, calib, self.cfg, self.scene_id, im_id)
         f = lf.frame
         f.objects = self.objects(im_id, available, only)
