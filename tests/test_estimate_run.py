@@ -42,15 +42,19 @@ SEEN: dict[tuple[int, int], object] = {}
 
 
 # ---------------------------------------------------------------------- the fake estimator
-def fake_config(path, *, scene, fail_im=None, fail_kind="input", bad_matches_im=None):
+def fake_config(path, *, scene, fail_im=None, fail_kind="input", bad_matches_im=None,
+                fail_while=None):  # fmt: skip
+    """``fail_while``: a file; ``fail_im`` fails only while it exists (a transient failure)."""
     return {"scene": str(scene), "fail_im": fail_im, "fail_kind": fail_kind,
-            "bad_matches_im": bad_matches_im}  # fmt: skip
+            "bad_matches_im": bad_matches_im,
+            "fail_while": None if fail_while is None else str(fail_while)}  # fmt: skip
 
 
 def fake_estimate(frame, models, cfg, rng):
     CALLS.append((frame.scene_id, frame.im_id))
     SEEN[(frame.scene_id, frame.im_id)] = frame
-    if frame.im_id == cfg["fail_im"]:
+    transient_gone = cfg.get("fail_while") and not Path(cfg["fail_while"]).exists()
+    if frame.im_id == cfg["fail_im"] and not transient_gone:
         if cfg["fail_kind"] == "input":
             raise InputError("unreadable feature file", file="x.json")
         raise RuntimeError("boom")
@@ -155,17 +159,20 @@ def test_resume_skips_finished_frames(tmp_path):
 
 
 def test_keep_going_records_failure_and_continues(tmp_path):
-    out = tmp_path / "out"
-    s = run_estimate(opts(out, keep_going=True), estimator(fail_im=2, fail_kind="internal"))
+    out, flag = tmp_path / "out", tmp_path / "failing"
+    flag.touch()
+    est = estimator(fail_im=2, fail_kind="internal", fail_while=flag)
+    s = run_estimate(opts(out, keep_going=True), est)
     assert s.doc["counts"]["done"] == 5 and s.doc["counts"]["failed"] == 1
     st = {f["im_id"]: f for f in json.loads((out / "status.json").read_text())["frames"]}
     assert st[2]["status"] == "failed" and st[2]["reason"] == "RuntimeError: boom"
     assert "traceback" not in st[2]
     assert not (out / "frames" / "000000_000002").exists()
     assert [int(r[1]) for r in results_rows(out)] == [0, 1, 3, 4, 5]
-    # re-running retries exactly the failed frame
+    # re-running (same settings) retries exactly the failed frame
+    flag.unlink()
     CALLS.clear()
-    run_estimate(opts(out, keep_going=True), estimator())
+    run_estimate(opts(out, keep_going=True), est)
     assert CALLS == [(0, 2)]
     st = json.loads((out / "status.json").read_text())["frames"]
     assert all(f["status"] == "done" for f in st) and len(results_rows(out)) == 6
@@ -190,16 +197,17 @@ def test_first_failure_stops_with_exit_code(tmp_path, monkeypatch, capsys, kind,
     assert len(results_rows(out)) == 1
 
 
-def test_cli_keep_going_exit_0_and_summary_table(tmp_path, monkeypatch, capsys):
+def test_cli_keep_going_exit_3_and_summary_table(tmp_path, monkeypatch, capsys):
     from mpgpose.cli.main import main
 
     monkeypatch.setattr(run_mod, "default_estimator", lambda: estimator(fail_im=4))
     with pytest.raises(SystemExit) as e:
         main(["estimate", str(SALT), "--model", str(M1), "--out", str(tmp_path / "o"),
               "--keep-going", "--no-progress"])  # fmt: skip
-    assert e.value.code == 0
+    assert e.value.code == run_mod.KEEP_GOING_FAILED_EXIT == 3
     cap = capsys.readouterr()
     assert "frames failed" in cap.out and "1 frames failed" in cap.err
+    assert "failed: scene 0 image 4: " in cap.err
 
 
 def test_frame_failing_midway_leaves_no_partial_files(tmp_path):

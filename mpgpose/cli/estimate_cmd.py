@@ -21,8 +21,13 @@ def estimate_cmd(
         "folder (all its taught objects, or those of --obj-id). Repeatable.",
         show_default=False),
     out: Path = typer.Option(
-        ..., "--out", help="Output folder (layout in docs/outputs.md). Re-running into the same "
-        "folder skips frames whose done.json exists.", show_default=False),
+        ..., "--out", help="Output folder (layout in docs/outputs.md). Re-running with the same "
+        "settings resumes: frames whose done.json exists are skipped. Other settings (its "
+        "fingerprint.json differs): exit 2, unless --force. One run at a time (OUT/.lock).",
+        show_default=False),
+    force: bool = typer.Option(
+        False, "--force", help="Discard the frames and run files already in --out and "
+        "recompute everything (needed when --out was made with other settings)."),
     config: Path = typer.Option(
         None, "--config", help="YAML with the estimator's settings (configs/estimate.yaml) and "
         "the frame loader's: depth_noise {sigma0_m, k_per_m}, stereo {matcher parameters}, "
@@ -57,9 +62,10 @@ def estimate_cmd(
         None, "--scheduler-file", help="Like --scheduler, with the JSON file written by "
         "'dask scheduler --scheduler-file FILE'.", show_default=False),
     keep_going: bool = typer.Option(
-        False, "--keep-going", help="Record a failing frame (status.json: reason) and go on. "
-        "Without it the first failure stops the run: exit 2 if the failure is an input problem, "
-        "1 if it is an internal error (finished frames and the run files are kept)."),
+        False, "--keep-going", help="Record a failing frame (status.json: reason) and go on; "
+        "if any frame failed, list them and exit 3. Without it the first failure stops the "
+        "run: exit 2 if the failure is an input problem, 1 if it is an internal error "
+        "(finished frames and the run files are kept). Ctrl-C/SIGTERM: exit 130."),
     plots: bool = typer.Option(
         False, "--plots", help="Also write obj_*.posterior.png per object (docs/plots.md)."),
     max_frames: int = typer.Option(
@@ -87,8 +93,21 @@ def estimate_cmd(
 
     All inputs (dataset, models, config, detections, image files) are checked before anything is
     written; each frame's folder appears complete (done.json last) or not at all.
+
+    Exit codes: 0 every planned frame done; 1 an internal error stopped the run; 2 bad input,
+    --out made with other settings or in use by another run, or a frame's input problem
+    stopped the run; 3 some frames failed under --keep-going; 130 interrupted (Ctrl-C,
+    SIGTERM: the frame being written is finished, the run files are written).
     """
-    from ..pipeline.run import FrameFailed, RunOptions, SingleFrame, format_summary, run_estimate
+    from ..pipeline.interrupts import RunInterrupted
+    from ..pipeline.run import (
+        KEEP_GOING_FAILED_EXIT,
+        FrameFailed,
+        RunOptions,
+        SingleFrame,
+        format_summary,
+        run_estimate,
+    )
 
     single = None
     if any(v is not None for v in (rgb, depth, left, right, camera)):
@@ -116,7 +135,7 @@ def estimate_cmd(
         gt_boxes=gt_boxes, samples=samples, seed=seed, workers=workers, keep_going=keep_going,
         plots=plots, max_frames=max_frames,
         im_ids=list(im_id) if (im_id and single is None) else None, debug=debug,
-        progress=progress, scheduler=scheduler, scheduler_file=scheduler_file,
+        progress=progress, scheduler=scheduler, scheduler_file=scheduler_file, force=force,
     )  # fmt: skip
     try:
         summary = run_estimate(opts)
@@ -126,12 +145,24 @@ def estimate_cmd(
         print(f"mpgpose: error: {exc} (run stopped; use --keep-going to continue past failed "
               f"frames)", file=sys.stderr)  # fmt: skip
         return exc.exit_code
+    except RunInterrupted as exc:
+        if exc.doc is None:  # stopped before the run files were written
+            raise
+        typer.echo(format_summary(exc.doc))
+        c = exc.doc["counts"]
+        print(f"mpgpose: interrupted by {exc.signame}: {c['done']} frames done in this run, "
+              f"{c['finished_in_out']} finished in {out}, {c['not_run']} not run (re-run the "
+              "same command to resume)", file=sys.stderr)  # fmt: skip
+        return exc.exit_code
     typer.echo(format_summary(summary.doc))
-    for f in summary.failures:
+    for f in sorted(summary.failures, key=lambda f: (f["scene_id"], f["im_id"])):
         if f.get("traceback"):
             print(f["traceback"], file=sys.stderr, end="")
-    if summary.failures:
-        typer.echo(f"warning: {len(summary.failures)} frames failed (reasons in "
-                   f"{out / 'status.json'})", err=True)  # fmt: skip
+        print(f"failed: scene {f['scene_id']} image {f['im_id']}: {f['reason']}", file=sys.stderr)
     typer.echo(f"wrote {out}")
+    if summary.failures:
+        n = len(summary.failures)
+        print(f"mpgpose: {n} frames failed (listed above; reasons in {out / 'status.json'}): "
+              f"exit {KEEP_GOING_FAILED_EXIT}", file=sys.stderr)  # fmt: skip
+        return KEEP_GOING_FAILED_EXIT
     return 0

@@ -283,6 +283,10 @@ class DaskExecutor:
         if pending:
             self._client.cancel(pending)
 
+    def abort(self) -> None:
+        """Cancel every task not finished (an interrupted run): the same as :meth:`stop`."""
+        self.stop()
+
     def close(self) -> None:
         """Cancel what is left and disconnect."""
         try:

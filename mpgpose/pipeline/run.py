@@ -42,15 +42,24 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, MpgposeError
-from ..io.atomic import write_bytes_atomic, write_text_atomic
+from ..io.atomic import check_output_folder, write_bytes_atomic, write_text_atomic
 from ..io.dataset import RESULTS_CSV, STATUS_JSON, SUMMARY_JSON, frame_dir, list_scenes
-from .frames import FrameConfig, LoadedFrame, SceneFrames, load_single_frame
+from .frames import (
+    FrameConfig,
+    LoadedFrame,
+    SceneFrames,
+    check_single_frame,
+    load_single_frame,
+    single_frame_kind,
+)
 from .interrupts import GracefulStop, RunInterrupted
 from .regions import read_detections
 from .run_folder import FINGERPRINT_JSON, RunFolder, fingerprint_digest, make_fingerprint
 
 MM = 1000.0
 DONE_JSON = "done.json"
+KEEP_GOING_FAILED_EXIT = 3
+"""Exit code of ``mpgpose estimate --keep-going`` when any frame failed (the run went on)."""
 RESULTS_HEADER = "scene_id,im_id,obj_id,score,R,t,time"
 # spawn keys of the per-frame seed: estimator, samples, plots
 _SEED_ESTIMATE, _SEED_SAMPLES, _SEED_PLOTS = 0, 1, 2
@@ -575,13 +584,20 @@ def _make_executor(opts: RunOptions, payload: dict, models: dict, n_todo: int):
 def plan_frames(
     opts: RunOptions, frame_cfg: FrameConfig, detections
 ) -> tuple[list[FrameJob], dict[Path, SceneFrames]]:
-    """The frames to process, in order, and their scenes; validates folders, ids, input files."""
+    """The frames to process, in order, and their scenes; validates folders, ids, input files.
+
+    A single frame is checked whole (camera file, images decoded, sizes). Dataset frames: the
+    files of every planned frame must exist; their contents (complete JPEG/PNG, 16-bit depth,
+    stereo geometry: :meth:`SceneFrames.check_inputs`) are checked here too unless
+    ``keep_going``, where a bad frame fails on its own with the same reason instead.
+    """
     if opts.single is not None:
         s = opts.single
         for name, p in (("--camera", s.camera), ("--rgb", s.rgb), ("--depth", s.depth),
                         ("--left", s.left), ("--right", s.right)):  # fmt: skip
             if p is not None and not Path(p).is_file():
                 raise InputError("file not found", file=str(p), field=name)
+        check_single_frame(s.camera, rgb=s.rgb, depth=s.depth, left=s.left, right=s.right)
         return [FrameJob(s.scene_id, s.im_id, None)], {}
     jobs = []
     seen_ids: set[int] = set()
@@ -602,7 +618,7 @@ def plan_frames(
     if not jobs:
         raise InputError("no frames to process", file=str(opts.dataset))
     scenes = {}
-    for j in jobs:  # the files each frame reads must exist
+    for j in jobs:  # the files each frame reads must exist (and be sound)
         sf = scenes.get(j.scene_dir) or SceneFrames(
             j.scene_dir, j.scene_id, opts.source, frame_cfg, detections, opts.gt_boxes
         )
@@ -610,6 +626,8 @@ def plan_frames(
         for p in sf.input_paths(j.im_id):
             if not p.is_file():
                 raise InputError("image not found", file=str(p))
+        if not opts.keep_going:
+            sf.check_inputs(j.im_id)
     return jobs, scenes
 
 
@@ -635,9 +653,10 @@ def _validate(opts: RunOptions) -> None:
         validate_scheduler_options(opts.scheduler, opts.scheduler_file, opts.workers)
     if opts.max_frames is not None and opts.max_frames < 1:
         raise InputError(f"must be >= 1, got {opts.max_frames}", field="--max-frames")
-    out = Path(opts.out)
-    if out.exists() and not out.is_dir():
-        raise InputError("output path exists and is not a folder", file=str(out))
+    if opts.single is not None:
+        s = opts.single
+        single_frame_kind(s.rgb, s.depth, s.left, s.right)
+    check_output_folder(opts.out, "--out")  # before any frame is computed
 
 
 # ---------------------------------------------------------------------- run files
@@ -840,9 +859,10 @@ def run_estimate(opts: RunOptions, estimator: Estimator | None = None) -> RunSum
         Bad inputs, found before anything is written.
     FrameFailed
         A frame failed without ``keep_going`` (the run files are written first).
+    RunInterrupted
+        SIGINT/SIGTERM (a ``KeyboardInterrupt``; ``doc``: the summary when the run files were
+        written).
     """
-    from tqdm import tqdm
-
     t_start = time.perf_counter()
     _validate(opts)
     frame_cfg = FrameConfig.from_yaml(opts.config)
@@ -879,33 +899,63 @@ def run_estimate(opts: RunOptions, estimator: Estimator | None = None) -> RunSum
         "plots": opts.plots,
         "debug": opts.debug,
     }
-    finished = _finished_frames(out)
-    skipped = {(j.scene_id, j.im_id) for j in jobs if (j.scene_id, j.im_id) in finished}
-    todo = [j for j in jobs if (j.scene_id, j.im_id) not in skipped]
+    est_settings = estimator.fingerprint(est_cfg) if estimator.fingerprint else est_cfg
+    scene_paths = [sc.path for sc in list_scenes(opts.dataset)] if opts.dataset else []
+    fp = make_fingerprint(opts, _plain(est_settings), _plain(frame_cfg.to_dict()), scene_paths)
+    return _run_frames(opts, payload, models, jobs, est_cfg, frame_cfg, fp, t_start)
 
-    executor = _make_executor(opts, payload, models, len(todo))  # connects before writing
-    out.mkdir(parents=True, exist_ok=True)
+
+def _run_frames(opts: RunOptions, payload: dict, models: dict, jobs: list[FrameJob], est_cfg,
+                frame_cfg: FrameConfig, fp: dict, t_start: float) -> RunSummary:  # fmt: skip
+    """Compute and commit the frames not finished yet, then write the run files.
+
+    The output folder is locked meanwhile and must carry the run's fingerprint (or be
+    discarded by ``force``): :class:`~mpgpose.pipeline.run_folder.RunFolder`. SIGINT/SIGTERM
+    stop the run after the frame being committed (:mod:`mpgpose.pipeline.interrupts`): the
+    frames in flight are dropped, the run files written, and :class:`RunInterrupted` raised.
+    """
+    from tqdm import tqdm
+
+    out = Path(opts.out)
+    keys = [(j.scene_id, j.im_id) for j in jobs]
+    maybe_done = set() if opts.force else set(_finished_frames(out))  # sizes the pool only
+    n_todo = sum(k not in maybe_done for k in keys)
+    executor = _make_executor(opts, payload, models, n_todo)  # connects before writing
     records: dict[tuple[int, int], dict] = {}
-    stopping = False
-    bar = tqdm(total=len(todo), desc="estimate", unit="frame", disable=not opts.progress)
+    stopping, interrupted = False, None
     try:
-        for j, rec in executor.results(todo):
-            rec = commit_frame(out, rec, opts.debug)  # every frame is written by this process
-            records[(j.scene_id, j.im_id)] = rec
-            bar.update(1)
-            if rec["status"] == "failed" and not opts.keep_going and not stopping:
-                stopping = True
-                executor.stop()
+        with GracefulStop() as gs, RunFolder(out) as folder:
+            folder.adopt(fp, has_frames=bool(_finished_frames(out)), force=opts.force)
+            folder.clean_stale()
+            finished = _finished_frames(out)
+            skipped = {k for k in keys if k in finished}
+            todo = [j for j in jobs if (j.scene_id, j.im_id) not in skipped]
+            bar = tqdm(total=len(todo), desc="estimate", unit="frame", disable=not opts.progress)
+            try:
+                for j, rec in executor.results(todo):
+                    with gs.deferred():  # a signal waits for the frame being committed
+                        rec = commit_frame(out, rec, opts.debug)  # written by this process
+                        records[(j.scene_id, j.im_id)] = rec
+                        bar.update(1)
+                    if rec["status"] == "failed" and not opts.keep_going and not stopping:
+                        stopping = True
+                        executor.stop()
+            except RunInterrupted as exc:
+                interrupted = exc
+                executor.abort()
+            finally:
+                gs.finishing()  # the run files below are written whatever comes now
+                bar.close()
+            doc = _write_run_files(out, opts, records, skipped, len(jobs), est_cfg, frame_cfg,
+                                   time.perf_counter() - t_start, fingerprint_digest(fp),
+                                   interrupted and interrupted.signame)  # fmt: skip
     finally:
-        bar.close()
         executor.close()
-    stop = None
+    if interrupted is not None:
+        raise RunInterrupted(interrupted.signum, doc)
     if stopping:  # the first failed frame in id order (frames in flight may have finished)
         stop = min((r for r in records.values() if r["status"] == "failed"),
                    key=lambda r: (r["scene_id"], r["im_id"]))  # fmt: skip
-    doc = _write_run_files(out, opts, records, skipped, len(jobs), est_cfg, frame_cfg,
-                           time.perf_counter() - t_start)  # fmt: skip
-    if stop is not None:
         raise FrameFailed(stop["scene_id"], stop["im_id"], stop["reason"],
                           bool(stop.get("user_error")), stop.get("traceback", ""))  # fmt: skip
     return RunSummary(doc, [r for r in records.values() if r["status"] == "failed"])
