@@ -60,7 +60,7 @@ def test_add_adds_hand_cases():
     R, t = random_pose(rng)
     shift = np.r_[0.003, -0.004, 0.0]  # 5 mm
     assert M.add(R, t + shift, R, t, pts) == pytest.approx(0.005)
-    assert M.adds(R, t, R, t, pts) == 0.0
+    assert M.adds(R, t, R, t, pts) == pytest.approx(0.0, abs=1e-12)  # rounding: ~1e-17
     for _ in range(5):
         Re, te = random_pose(rng)
         assert M.adds(Re, te, R, t, pts) <= M.add(Re, te, R, t, pts) + 1e-15

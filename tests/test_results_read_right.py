@@ -94,3 +94,33 @@ def test_mode_pose_and_empty_mixture():
     assert score == pytest.approx(1.0, abs=1e-12)
     np.testing.assert_allclose(R, _rot(p).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(t, [0, 0, 1], atol=1e-15)
+
+
+# ---------------------------------------------------------------------- ADD-S on all vertices
+def _brute_adi(R_e, t_e, R_g, t_g, pts):
+    """bop_toolkit's ``adi`` by all pairs: mean over GT points of the nearest estimated point."""
+    e = pts @ R_e.T + t_e
+    g = pts @ R_g.T + t_g
+    d = np.sqrt(((g[:, None, :] - e[None, :, :]) ** 2).sum(-1))  # (n_gt, n_est)
+    return d.min(axis=1).mean()
+
+
+def test_adds_all_vertices_matches_brute_force():
+    from mpgpose.evaluation import metrics as M
+
+    rng = np.random.default_rng(21)
+    verts = rng.normal(0, [0.04, 0.02, 0.06], (3000, 3))
+    verts = np.concatenate([verts, verts[:500]])  # duplicated vertices (as PLY seams) count once
+    mp = M.model_points(verts, max_points=2000, seed=0)
+    assert len(mp.vertices) == 3000 and len(mp.pts) == 2000
+    R, t = Rotation.random(random_state=4).as_matrix(), np.array([0.02, -0.01, 0.7])
+    for scale in (0.002, 0.02, 0.3):  # near, moderate and far estimates
+        Re = Rotation.from_rotvec(rng.normal(0, scale, 3)).as_matrix() @ R
+        te = t + rng.normal(0, scale / 10, 3)
+        ref = _brute_adi(Re, te, R, t, mp.vertices)
+        assert M.adds(Re, te, R, t, mp.vertices, mp.tree) == pytest.approx(ref, rel=1e-12)
+        assert M.adds(Re, te, R, t, mp.vertices) == pytest.approx(ref, rel=1e-12)
+        add = np.linalg.norm((mp.vertices @ Re.T + te) - (mp.vertices @ R.T + t), axis=1).mean()
+        assert M.add(Re, te, R, t, mp.vertices) == pytest.approx(add, rel=1e-12)
+        assert M.add_or_adds(Re, te, R, t, mp.vertices, True, mp.tree) == pytest.approx(ref)
+        assert M.add_or_adds(Re, te, R, t, mp.vertices, False) == pytest.approx(add)

@@ -1,4 +1,4 @@
-"""Pose-error metrics: rotation/translation error, ADD, ADD-S, and the BOP metrics MSSD and MSPD.
+"""Pose-error metrics: rotation/translation error, ADD, ADD-S, ADD(-S), and BOP's MSSD and MSPD.
 
 Conventions (DESIGN §1): a pose ``(R, t)`` maps object to camera coordinates,
 ``p_cam = R p_obj + t``; lengths are **metres** in and out of every function here (the report
@@ -19,13 +19,23 @@ The average recall AR is the mean of the recalls over the ten thresholds.
 
 Model points
 ------------
-The metrics run on a deterministic subset of the vertices (:func:`model_points`): a fixed-seed
-random subset of at most ``max_points`` (default 2000) vertices, **plus** the vertices of the
-convex hull. ``‖A x + b‖`` is convex in ``x``, so its maximum over the mesh is attained at a hull
+ADD and ADD-S run on **all** unique vertices (:attr:`ModelPoints.vertices`), as
+``bop_toolkit_lib.pose_error.add`` / ``adi``; ADD-S's nearest-neighbour search uses a KD-tree
+over the object-frame vertices, built once per model (an estimated point's distance to the
+nearest GT point is unchanged by moving both into the object frame). A subset biases ADD-S
+upwards, the nearest neighbour in a sparser set being further away: with the former 2000-point
+subset, +0.39 to +0.95 mm (+20 % to +49 %) on the eight LM-O meshes at 1° / 2 mm errors
+(measured, docs/evaluation.md).
+
+MSSD and MSPD (maxima) run on a deterministic subset (:func:`model_points`): a fixed-seed random
+subset of at most ``max_points`` (default 2000) vertices, **plus** the vertices of the convex
+hull. ``‖A x + b‖`` is convex in ``x``, so its maximum over the mesh is attained at a hull
 vertex: with the hull included MSSD is exact (equal to using all vertices); MSPD (a perspective
-projection, not convex) is exact up to the sub-pixel differences that this can miss. ADD and
-ADD-S (means) use the random subset only, which keeps them unbiased estimates of the all-vertex
-means.
+projection, not convex) is exact up to the sub-pixel differences that this can miss.
+
+ADD(-S) (:func:`add_or_adds`) is ADD-S for objects with a symmetry in ``models_info.json``
+(discrete or continuous) and ADD otherwise, the usual combined metric (Hinterstoisser et al.
+2012; Xiang et al. 2018).
 """
 
 from __future__ import annotations
@@ -52,22 +62,29 @@ class ModelPoints:
     Attributes
     ----------
     pts : (n, 3)
-        Deterministic random subset of the vertices (at most ``max_points``): ADD, ADD-S.
+        Deterministic random subset of the vertices (at most ``max_points``).
     extreme : (m, 3)
         ``pts`` plus the convex-hull vertices: MSSD and MSPD (maxima).
     diameter : float
         Object diameter (metres), from ``models_info`` when given, else from the vertices.
+    vertices : (V, 3)
+        All unique vertices: ADD, ADD-S.
+    tree : scipy.spatial.cKDTree
+        KD-tree over ``vertices`` (object frame), for ADD-S.
     """
 
     pts: np.ndarray
     extreme: np.ndarray
     diameter: float
+    vertices: np.ndarray
+    tree: object
 
 
 def model_points(
     vertices: np.ndarray, max_points: int = 2000, seed: int = 0, diameter: float | None = None
 ) -> ModelPoints:
-    """Deterministic metric points of a mesh: a seeded subset plus the convex-hull vertices.
+    """Deterministic metric points of a mesh: all unique vertices, a seeded subset plus the
+    convex-hull vertices.
 
     Parameters
     ----------
@@ -97,7 +114,9 @@ def model_points(
     if diameter is None:
         d = hull[:, None, :] - hull[None, :, :]
         diameter = float(np.sqrt(np.max(np.einsum("ijk,ijk->ij", d, d))))
-    return ModelPoints(pts=pts, extreme=extreme, diameter=float(diameter))
+    from scipy.spatial import cKDTree
+
+    return ModelPoints(pts, extreme, float(diameter), v, cKDTree(v))
 
 
 # ---------------------------------------------------------------------- symmetries
@@ -199,17 +218,36 @@ def add(R_est, t_est, R_gt, t_gt, pts: np.ndarray) -> float:
     return float(np.mean(np.linalg.norm(d, axis=-1)))
 
 
-def adds(R_est, t_est, R_gt, t_gt, pts: np.ndarray) -> float:
-    """ADD-S: mean over estimated points of the distance to the closest GT point (metres).
+def adds(R_est, t_est, R_gt, t_gt, pts: np.ndarray, tree=None) -> float:
+    """ADD-S (BOP's ``adi``): mean over GT points of the distance to the closest estimated point.
 
-    ``ADD-S = mean_{x1} min_{x2} ‖(R̂ x1 + t̂) − (R̄ x2 + t̄)‖``; always ``≤ ADD``.
+    ``ADD-S = mean_{x1} min_{x2} ‖(R̄ x1 + t̄) − (R̂ x2 + t̂)‖`` (metres) over the model points
+    ``pts (n, 3)`` (object frame; pass all unique vertices, :attr:`ModelPoints.vertices`); always
+    ``≤ ADD``. Computed in the object frame of the estimate,
+    ``min_{x2} ‖R̂ᵀ(R̄ x1 + t̄ − t̂) − x2‖`` (a rigid motion keeps distances), so a KD-tree over
+    ``pts`` serves every pose pair.
+
+    Parameters
+    ----------
+    tree : scipy.spatial.cKDTree, optional
+        KD-tree over exactly ``pts`` (:attr:`ModelPoints.tree`); built here when omitted.
     """
-    from scipy.spatial import cKDTree
+    pts = np.asarray(pts, dtype=float)
+    if tree is None:
+        from scipy.spatial import cKDTree
 
-    e = transform_points(R_est, t_est, pts)
-    g = transform_points(R_gt, t_gt, pts)
-    d, _ = cKDTree(g).query(e, k=1)
+        tree = cKDTree(pts)
+    R_est = np.asarray(R_est, dtype=float)
+    g = transform_points(R_gt, t_gt, pts) - np.asarray(t_est, float)  # (n,3) camera frame - t̂
+    d, _ = tree.query(g @ R_est, k=1)  # rows R̂ᵀ g
     return float(np.mean(d))
+
+
+def add_or_adds(R_est, t_est, R_gt, t_gt, pts: np.ndarray, symmetric: bool, tree=None) -> float:
+    """ADD(-S) (metres): :func:`adds` when the object has symmetries, else :func:`add`."""
+    if symmetric:
+        return adds(R_est, t_est, R_gt, t_gt, pts, tree)
+    return add(R_est, t_est, R_gt, t_gt, pts)
 
 
 def _sym_gt(R_gt, t_gt, R_sym, t_sym) -> tuple[np.ndarray, np.ndarray]:
@@ -309,6 +347,7 @@ __all__ = [
     "MSSD_THRESHOLDS",
     "ModelPoints",
     "add",
+    "add_or_adds",
     "adds",
     "model_points",
     "mspd",

@@ -50,6 +50,7 @@ ERROR_COLUMNS = [
     "trans_err_mm",
     "add_mm",
     "adds_mm",
+    "add_or_adds_mm",
     "mssd_mm",
     "mspd_px",
 ]
@@ -248,14 +249,17 @@ def _image_width(scene_dir: Path, K: np.ndarray) -> float:
 # ---------------------------------------------------------------------- scoring
 def _pose_errors(R, t, gt, model: _Model, K) -> dict:
     Rg, tg = gt.R_cam_obj, gt.t_cam_obj
-    d = model.points.diameter
+    pts = model.points
+    d = pts.diameter
     ms = M.mssd(R, t, Rg, tg, model.points.extreme, model.R_sym, model.t_sym)
     return {
         "rot_err_deg": float(M.rotation_error_deg(R, Rg)),
         "rot_err_sym_deg": M.symmetric_rotation_error_deg(R, Rg, model.R_sym),
         "trans_err_mm": float(M.translation_error(t, tg)) * MM,
-        "add_mm": M.add(R, t, Rg, tg, model.points.pts) * MM,
-        "adds_mm": M.adds(R, t, Rg, tg, model.points.pts) * MM,
+        "add_mm": M.add(R, t, Rg, tg, pts.vertices) * MM,
+        "adds_mm": M.adds(R, t, Rg, tg, pts.vertices, pts.tree) * MM,
+        "add_or_adds_mm": M.add_or_adds(R, t, Rg, tg, pts.vertices, model.has_symmetry, pts.tree)
+        * MM,
         "mssd_mm": ms * MM,
         "mspd_px": M.mspd(R, t, Rg, tg, K, model.points.extreme, model.R_sym, model.t_sym),
         "correct_mssd_0.1d": bool(ms < 0.1 * d),
@@ -578,7 +582,7 @@ def summarize(rows: list[dict], method: str) -> dict:
     s["recall_mssd_0.1d"] = float(rec_mssd[1])
     s["recall_mssd_per_threshold"] = [float(x) for x in rec_mssd]
     s["recall_mspd_per_threshold"] = [float(x) for x in rec_mspd]
-    for k in ("add", "adds"):
+    for k in ("add", "adds", "add_or_adds"):
         e = np.array([r[f"{k}_mm"] / MM for r in rows], dtype=float)
         s[f"recall_{k}_0.1d"] = float(M.recalls(e, (0.1 * diam)[:, None])[0]) if n else math.nan
     # times per frame
@@ -785,6 +789,7 @@ def summary_table(report: dict) -> str:
         ("rot_err_deg_median", "rot°med", 2),
         ("trans_err_mm_median", "t_mm_med", 2),
         ("adds_mm_median", "ADDS_mm", 2),
+        ("add_or_adds_mm_median", "ADD(S)mm", 2),
         ("mssd_mm_median", "MSSD_mm", 2),
         ("mspd_px_median", "MSPD_px", 2),
         ("recall_mssd", "AR_MSSD", 3),
