@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One-time (idempotent) set-up of a fresh machine: system libraries, a virtual environment in
-# .venv and the package with its test extras. Every other script sources this one.
+# .venv with the locked dependencies (requirements.lock) and the package with its test extras.
+# Every other script runs this one first.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -18,10 +19,13 @@ PY="${PYTHON:-python3}"
 if [ ! -x .venv/bin/python ]; then
     "$PY" -m venv .venv
 fi
-# Reinstall only when pyproject.toml changed since the last install.
+# Install the exact versions of requirements.lock (scripts/lock.sh makes it), then mpgpose itself
+# (editable, no dependencies, built with the locked setuptools). Reinstall only when the lock or
+# pyproject.toml changed since the last install (their hashes are kept in the stamp file).
 STAMP=.venv/.mpgpose-installed
-if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
-    .venv/bin/python -m pip install -q --upgrade pip
-    .venv/bin/python -m pip install -q -e ".[test]"
-    touch "$STAMP"
+WANT="$(cat requirements.lock pyproject.toml | sha256sum | cut -d' ' -f1)"
+if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
+    .venv/bin/python -m pip install -q -r requirements.lock
+    .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
+    echo "$WANT" > "$STAMP"
 fi
