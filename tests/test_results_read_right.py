@@ -3,6 +3,13 @@ teach --obj-id)."""
 
 from __future__ import annotations
 
+import contextlib
+import io
+import json
+import os
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -124,3 +131,57 @@ def test_adds_all_vertices_matches_brute_force():
         assert M.add(Re, te, R, t, mp.vertices) == pytest.approx(add, rel=1e-12)
         assert M.add_or_adds(Re, te, R, t, mp.vertices, True, mp.tree) == pytest.approx(ref)
         assert M.add_or_adds(Re, te, R, t, mp.vertices, False) == pytest.approx(add)
+
+
+# ---------------------------------------------------------------------- CLI helpers
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_cli(args: list[str], cwd: Path | None = None) -> tuple[int, str, str]:
+    """``mpgpose.cli.main.main`` in this process (the console script's code path)."""
+    from mpgpose.cli.main import main
+
+    out, err = io.StringIO(), io.StringIO()
+    old = os.getcwd()
+    os.chdir(cwd or old)
+    code = 0
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            main(args)
+    except SystemExit as exc:
+        code = 0 if exc.code is None else int(exc.code)
+    finally:
+        os.chdir(old)
+    return code, out.getvalue(), err.getvalue()
+
+
+def _one_error_line(code, out, err, *needles):
+    assert code == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("mpgpose: error: "), err
+    for s in needles:
+        assert s in lines[0], (s, lines[0])
+
+
+# ---------------------------------------------------------------------- teach --obj-id
+def test_teach_single_mesh_obj_id(tmp_path):
+    from mpgpose.objects.model import load_model
+
+    shutil.copy(ROOT / "models" / "obj_000001.ply", tmp_path / "saltbox.ply")
+    shutil.copy(ROOT / "models" / "obj_000001.png", tmp_path / "obj_000001.png")
+    fast = ["--views", "6", "--distances", "0.5", "--no-progress", "--no-edges"]
+    _one_error_line(*run_cli(["teach", "saltbox.ply", *fast], tmp_path), "--obj-id", "N >= 1")
+    _one_error_line(*run_cli(["teach", "saltbox.ply", "--obj-id", "0"], tmp_path),
+                    "--obj-id", "start at 1", "got 0")  # fmt: skip
+    _one_error_line(*run_cli(["teach", "saltbox.ply", "--obj-id", "3", "--obj-id", "4"],
+                             tmp_path), "one object id")  # fmt: skip
+    _one_error_line(*run_cli(["teach", str(ROOT / "models" / "obj_000001.ply"), "--obj-id", "3",
+                              "--out", str(tmp_path / "x")]), "says object 1")  # fmt: skip
+    assert not (tmp_path / "taught").exists() and not (tmp_path / "x").exists()
+    code, out, err = run_cli(["teach", "saltbox.ply", "--obj-id", "7", *fast], tmp_path)
+    assert code == 0, err
+    assert out.startswith("obj 7:")
+    taught = tmp_path / "taught" / "saltbox"
+    assert json.loads((taught / "features.json").read_text())["obj_id"] == 7
+    assert load_model(taught).obj_id == 7
+    assert load_model(tmp_path / "saltbox.ply").obj_id == 7

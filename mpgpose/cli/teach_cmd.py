@@ -40,7 +40,8 @@ def teach_cmd(
         ..., help="BOP models/ folder (obj_XXXXXX.ply + models_info.json) or one mesh file "
         "(.ply/.obj, textured or with vertex colours)."),
     obj_id: list[int] = typer.Option(
-        None, "--obj-id", help="Teach only these object ids of a models/ folder (repeatable)."),
+        None, "--obj-id", help="BOP object id(s), >= 1: of a models/ folder, teach only these "
+        "(repeatable); of a single mesh, its id (needed unless the file is named obj_XXXXXX)."),
     images: list[Path] = typer.Option(
         None, "--images", help="BOP scene folder(s) with rgb/, scene_camera.json, scene_gt.json "
         "(depth/ optional): real reference frames whose keypoints are added (repeatable)."),
@@ -81,13 +82,13 @@ def teach_cmd(
     from ..objects.edges import extract_edges, save_edges
     from ..objects.features import save_features
     from ..objects.mesh import load_mesh
-    from ..objects.model import find_models
     from ..objects.teach import (
         MeshCaster,
         TeachConfig,
         features_from_observations,
         observe,
         observe_scene,
+        teach_sources,
         teaching_poses,
     )  # fmt: skip
 
@@ -104,7 +105,7 @@ def teach_cmd(
     cfg = TeachConfig(**cfgd)
     if cfg.n_views < 0 or not cfg.distances or min(cfg.distances) <= 0:
         raise InputError("need n_views >= 0 and positive distances", field="config")
-    srcs = find_models(model_path, obj_id or None, unit=unit)
+    srcs = teach_sources(model_path, obj_id or None, unit=unit)
     if out is not None and len(srcs) > 1:
         raise InputError("--out needs a single object (use --obj-id)", field="--out")
     for src in srcs:

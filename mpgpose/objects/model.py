@@ -164,6 +164,10 @@ def load_model(path: str | Path, obj_id: int | None = None) -> ObjectModel:
             raise InputError(f"folder holds {len(srcs)} objects: pass obj_id", file=str(path))
         src = srcs[0]
         feats = load_features(src.taught_dir)
+        if path.is_file() and src.obj_id < 1:  # a mesh taught with `teach --obj-id N`
+            oid = int(feats.meta.get("obj_id", 0))
+            info = _maybe_info(src.mesh_path.parent).get(oid)
+            src = ModelSource(oid, src.mesh_path, src.unit, info, src.taught_dir)
     mesh = load_mesh(src.mesh_path, unit=src.unit)
     info = src.info or compute_model_info(mesh)
     ep = src.taught_dir / "edges.json"

@@ -369,6 +369,53 @@ def features_from_observations(
     return feats, stats
 
 
+def teach_sources(path, obj_ids: list[int] | None = None, unit: str = "mm") -> list:
+    """The objects ``mpgpose teach`` teaches: :func:`~mpgpose.objects.model.find_models` plus ids.
+
+    BOP object ids are integers ``>= 1``; every id given must be one. A BOP ``models/`` folder
+    gives its ``obj_XXXXXX`` meshes (all, or those in ``obj_ids``). A single mesh file gets
+    ``obj_ids[0]`` (exactly one id) as its object id; without it, the id in its name
+    ``obj_XXXXXX.*``; a mesh with neither is a user mistake (an id 0 is no BOP id). A mesh named
+    ``obj_M`` given another id is a mistake too.
+
+    Returns
+    -------
+    list of :class:`~mpgpose.objects.model.ModelSource` (``info`` from the mesh folder's
+    ``models_info.json`` under the chosen id, when present).
+
+    Raises
+    ------
+    InputError
+        Naming ``--obj-id`` (or the file) and what was expected.
+    """
+    from pathlib import Path
+
+    from ..errors import InputError
+    from .model import _OBJ_RE, _maybe_info, find_models
+
+    ids = list(obj_ids or [])
+    bad = [i for i in ids if i < 1]
+    if bad:
+        raise InputError(f"BOP object ids start at 1, got {bad[0]}", field="--obj-id")
+    srcs = find_models(path, ids or None, unit=unit)
+    if not Path(path).is_file():
+        return srcs
+    src = srcs[0]
+    named = _OBJ_RE.match(src.mesh_path.stem)
+    if len(ids) > 1:
+        raise InputError(f"a single mesh takes one object id, got {len(ids)}", field="--obj-id")
+    if ids and named and int(named.group(1)) != ids[0]:
+        raise InputError(f"the file name says object {int(named.group(1))}, --obj-id says "
+                         f"{ids[0]}", file=str(path), field="--obj-id")  # fmt: skip
+    if not ids and src.obj_id < 1:
+        raise InputError("a mesh not named obj_XXXXXX needs its BOP object id: pass --obj-id N "
+                         "(N >= 1)", file=str(path), field="--obj-id")  # fmt: skip
+    if ids:
+        src.obj_id = ids[0]
+        src.info = _maybe_info(src.mesh_path.parent).get(ids[0])
+    return [src]
+
+
 def teach_from_renders(
     mesh: TexturedMesh,
     cfg: TeachConfig,
