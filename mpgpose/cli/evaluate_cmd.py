@@ -76,8 +76,14 @@ def evaluate_cmd(
         write_csv,
         write_json,
     )
+    from ..io.atomic import check_output_folder
 
     bounds = load_thresholds(thresholds) if thresholds is not None else None  # fail early
+    json_path, csv_path = out_json or out / "evaluation.json", out_csv or out / "evaluation.csv"
+    for option, folder in (("--out-json", json_path.parent), ("--out-csv", csv_path.parent),
+                           ("--plots", plots)):  # fmt: skip
+        if folder is not None:  # every output location is checked before the evaluation
+            check_output_folder(folder, option)
     log = None if quiet else (lambda s: typer.echo(s, err=True))
     report = evaluate_run(
         out,
@@ -94,8 +100,8 @@ def evaluate_cmd(
     if bounds is not None:
         checks = check_thresholds(report, bounds, file=str(thresholds))
         report["thresholds"] = {"file": str(thresholds), "checks": checks}
-    write_json(report, out_json or out / "evaluation.json")
-    write_csv(report, out_csv or out / "evaluation.csv")
+    write_json(report, json_path)
+    write_csv(report, csv_path)
     if plots is not None:
         from ..plots.evaluation import plot_evaluation
 

@@ -308,6 +308,32 @@ def _mixture_mode(mix) -> tuple[np.ndarray, np.ndarray] | None:
     return None if mode is None else (quat_to_matrix(mode.q), mode.t.copy())
 
 
+def _check_run_matches_dataset(frames, run_objs: set, scenes: dict, dataset: Path) -> None:
+    """Raise :class:`InputError` unless some GT instance of ``dataset`` is an object of the run
+    in one of its frames: evaluating against the wrong dataset would otherwise print a table
+    of zeros as if the estimates had all missed."""
+    gts: dict[int, dict] = {}
+    shown: set[int] = set()
+    n_in = 0
+    for sid, iid, _ in frames:
+        if sid not in scenes:
+            continue
+        if sid not in gts:
+            gts[sid] = read_scene_gt(scenes[sid] / "scene_gt.json")
+        ids = {g.obj_id for g in gts[sid].get(iid, [])}
+        n_in += iid in gts[sid]
+        if ids & run_objs:
+            return
+        shown |= ids
+    raise InputError(
+        f"no ground-truth instance matches the run (wrong --dataset?): {n_in} of its "
+        f"{len(frames)} frames have GT here, showing objects {sorted(shown)}; the run estimated "
+        f"objects {sorted(run_objs)}",
+        file=str(dataset),
+        field="--dataset",
+    )
+
+
 def evaluate_run(
     out: str | Path,
     dataset: str | Path,
@@ -381,6 +407,7 @@ def evaluate_run(
             "the run names no objects (status.json objects, mixtures, results.csv)", file=str(out)
         )
     scenes = {s.scene_id: s.path for s in list_scenes(dataset)}
+    _check_run_matches_dataset(frames, run_objs, scenes, dataset)
     models_dir = Path(models) if models is not None else infer_models_dir(out, dataset)
     if models_dir is None:
         raise InputError(

@@ -5,11 +5,17 @@ millimetres, with either per-vertex ``red, green, blue`` or per-vertex ``texture
 plus a ``comment TextureFile <image>`` header line naming the texture image beside the PLY.
 Texture coordinates follow the OpenGL / BOP convention: ``u`` to the right, ``v`` upwards
 (``v = 0`` is the bottom row of the image).
+
+A texture image that cannot be found is not an error: the mesh loads without colour and one
+warning line is logged (logger ``mpgpose.objects.mesh``; trimesh's own logged traceback about
+it is silenced).
 """
 
 from __future__ import annotations
 
+import contextlib
 import io
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +26,22 @@ from ..errors import InputError
 from ..io.atomic import write_bytes_atomic
 
 MM_PER_M = 1000.0
+_log = logging.getLogger(__name__)
+
+
+@contextlib.contextmanager
+def _trimesh_quiet():
+    """Silence trimesh's logger: it logs a traceback for a missing texture (reported here in
+    one line instead); real load failures still raise."""
+    loggers = [logging.getLogger(n) for n in ("trimesh", "trimesh.util")]  # util: its `log`
+    was = [lg.disabled for lg in loggers]
+    for lg in loggers:
+        lg.disabled = True
+    try:
+        yield
+    finally:
+        for lg, w in zip(loggers, was, strict=True):
+            lg.disabled = w
 
 
 @dataclass
@@ -308,7 +330,8 @@ def load_mesh(path: str | Path, *, unit: str = "mm", name: str | None = None) ->
     if scale is None:
         raise InputError(f"unit must be 'mm' or 'm', got {unit!r}", field="unit")
     try:
-        tm = trimesh.load(str(path), force="mesh", process=False)
+        with _trimesh_quiet():
+            tm = trimesh.load(str(path), force="mesh", process=False)
     except Exception as exc:  # trimesh raises many types
         raise InputError(f"cannot read mesh: {exc}", file=str(path)) from exc
     if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
@@ -319,14 +342,20 @@ def load_mesh(path: str | Path, *, unit: str = "mm", name: str | None = None) ->
         img = getattr(vis.material, "image", None)
         if img is None:
             img = getattr(vis.material, "baseColorTexture", None)
-        if img is None and path.suffix.lower() == ".ply":
-            tex_name = _texture_file_from_ply_header(path)
-            if tex_name and (path.parent / tex_name).is_file():
-                texture = read_image(path.parent / tex_name)
-        elif img is not None:
+        tex_name = _texture_file_from_ply_header(path) if path.suffix.lower() == ".ply" else None
+        if tex_name and not (path.parent / tex_name).is_file():
+            img = None  # trimesh put a 2x2 placeholder image in place of the missing file
+        elif img is None and tex_name:
+            texture = read_image(path.parent / tex_name)
+        if img is not None:
             texture = np.asarray(img.convert("RGB"))
         if texture is not None:
             uv = np.asarray(vis.uv, dtype=np.float64)
+        else:
+            what = f"texture image {tex_name!r}" if tex_name else "its texture image"
+            # an unconfigured logger prints the bare message: say "warning" in the text itself
+            _log.warning("warning: %s: %s not found; the mesh is loaded without texture",
+                         path, what)  # fmt: skip
     if texture is None:
         try:
             cv = vis if vis.kind in ("vertex", "face") and hasattr(vis, "vertex_colors") else None
