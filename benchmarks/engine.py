@@ -123,13 +123,52 @@ def bench_composition(rng):
     return out
 
 
+def _pg_cov(rot_deg: float, trans_m: float, corr: float = 0.0) -> np.ndarray:
+    s = np.tan(np.deg2rad(rot_deg) / 2)
+    cov = np.diag([s * s] * 3 + [trans_m**2] * 3)
+    cov[0, 3] = cov[3, 0] = corr * s * trans_m
+    return cov
+
+
+def _yaw(deg: float) -> np.ndarray:
+    return mp.geometry.quat_from_axis_angle(np.array([0.0, 0, 1]), np.deg2rad(deg))
+
+
+def bench_uniform_product(rng):
+    """Issue 12 item 1: uniform x PG. Evidence over importance sampling (4e6 rejection draws of
+    the PG, fraction in the box) and the fraction of fused samples inside the box; before the
+    exact product both were ``1/(π² V)`` and ``P(t in box)``."""
+    box = mp.Box(np.array([-0.5, -0.5, 0.5]), np.array([0.5, 0.5, 1.5]))
+    U = mp.MPG.uniform(box)
+    cov = _pg_cov(10, 0.02, corr=0.5)
+    out = {}
+    for name, tx in (("inside", 0.0), ("face", 0.5), ("outside_2sd", 0.54)):
+        mean = np.r_[0, 0, 0, tx, 0, 1.0]
+        F = mp.fuse(mp.PG(_yaw(30), mean, cov), U)
+        y = rng.multivariate_normal(mean, cov, size=4_000_000)
+        y = y[rng.random(len(y)) < (1 + np.sum(y[:, :3] ** 2, axis=1)) ** -2]
+        P = box.contains(y[:, 3:]).mean()
+        _, ts, _ = F.sample(20_000, rng)
+        out[f"{name}_evidence_over_IS"] = float(
+            np.exp(F.meta["log_evidence"]) * np.pi**2 * box.volume / P
+        )
+        out[f"{name}_evidence_over_IS_before"] = 1.0 / P
+        out[f"{name}_samples_inside"] = float(box.contains(ts).mean())
+        out[f"{name}_samples_inside_before"] = P
+    F = mp.fuse(mp.PG(_yaw(30), np.r_[0, 0, 0, 5.5, 0, 1.0], cov), U)
+    out["far_5m_log_evidence"] = F.meta["log_evidence"]
+    out["far_5m_log_evidence_before"] = -float(np.log(np.pi**2 * box.volume))
+    return out
+
+
 def main() -> None:
     rng = np.random.default_rng(2026)
     print(f"# mpgpose engine benchmark — {platform.processor() or platform.machine()}, "
           f"numpy {np.__version__}")  # fmt: skip
     mp.normalizer(np.zeros((1, 3)), np.eye(3)[None])  # load coefficients before timing
     res = {"normalizer": bench_normalizer(rng), "fusion": bench_fusion(rng),
-           "composition": bench_composition(rng)}  # fmt: skip
+           "composition": bench_composition(rng),
+           "uniform_x_pg": bench_uniform_product(rng)}  # fmt: skip
     for group, vals in res.items():
         print(f"\n[{group}]")
         for k, v in vals.items():

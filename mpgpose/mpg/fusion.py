@@ -12,8 +12,9 @@ For every pair of components ``(i, j)`` (all pairs at once, batch-first):
    the posterior mean for ``iterations`` rounds (fewer once it stops moving). Pairs whose mass
    after the first round is negligible against the best pair (``gate``) are dropped then.
 6. Re-center the result on its mode; the uniform component multiplies like any proper density:
-   ``u_A · pg_j`` keeps ``pg_j`` with mass ``w0 w_j / (π² V_A)`` (the box is taken to contain the
-   component), ``u_A · u_B`` is uniform on the box intersection.
+   ``u_A · pg_j`` is ``pg_j`` restricted to A's box, mass ``w0 w_j P_j(t ∈ box) / (π² V_A)``,
+   written as pieces cut at the box faces where the box cuts the component
+   (:mod:`mpgpose.mpg.truncation`); ``u_A · u_B`` is uniform on the box intersection.
 
 ``log Σ c`` is the log evidence ``log ∫ p_A p_B dS dt``, stored in ``meta["log_evidence"]``.
 """
@@ -29,6 +30,7 @@ from ..linalg import logsumexp
 from .mixture import LOG_PI2, MPG, Box
 from .normalization import log_normalizer
 from .recenter import recenter_arrays
+from .truncation import truncate_to_box
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 DEFAULT_GATE = 25.0
@@ -174,17 +176,19 @@ def fuse(
         parts_m.append(m)
         parts_c.append(P)
         parts_lw.append(lw)
-    # Uniform of one side times the components of the other: the component is kept.
-    if a.uniform_log_weight > -np.inf and KB:
-        parts_t.append(b.tangent)
-        parts_m.append(b.mean)
-        parts_c.append(b.cov)
-        parts_lw.append(a.uniform_log_weight + b.log_weight - LOG_PI2 - np.log(a.box.volume))
-    if b.uniform_log_weight > -np.inf and KA:
-        parts_t.append(a.tangent)
-        parts_m.append(a.mean)
-        parts_c.append(a.cov)
-        parts_lw.append(b.uniform_log_weight + a.log_weight - LOG_PI2 - np.log(b.box.volume))
+    # Uniform of one side times the components of the other: the components restricted to
+    # that side's box (exact mass, pieces cut at the faces; see mpgpose.mpg.truncation).
+    for u_side, c_side, n_c in ((a, b, KB), (b, a, KA)):
+        if u_side.uniform_log_weight > -np.inf and n_c:
+            lw_u = u_side.uniform_log_weight - LOG_PI2 - np.log(u_side.box.volume)
+            t_, m_, c_, lw_ = truncate_to_box(
+                c_side.tangent, c_side.mean, c_side.cov, c_side.log_weight + lw_u, u_side.box,
+                c_side.log_z,
+            )  # fmt: skip
+            parts_t.append(t_)
+            parts_m.append(m_)
+            parts_c.append(c_)
+            parts_lw.append(lw_)
     lu, box = -np.inf, None
     if a.uniform_log_weight > -np.inf and b.uniform_log_weight > -np.inf:
         box = a.box.intersect(b.box)

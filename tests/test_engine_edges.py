@@ -1,0 +1,92 @@
+"""The engine at its edges (issue 12), each case against an independent reference.
+
+References come from ``engine_reference`` (scipy rotations, multivariate normals, quadrature,
+rejection sampling): never from the code under test.
+"""
+
+import numpy as np
+import pytest
+from engine_reference import pg_cov, ref_pg_logpdf, ref_sample_pg
+
+import mpgpose as mp
+from mpgpose.geometry import quat_from_axis_angle
+
+Z_AXIS = np.array([0.0, 0.0, 1.0])
+BOX = ([-0.5, -0.5, 0.5], [0.5, 0.5, 1.5])
+
+
+def yaw(deg):
+    return quat_from_axis_angle(Z_AXIS, np.deg2rad(deg))
+
+
+# ----------------------------------------------------------------------------- 1. uniform x PG
+def _box_mass(mean, cov, box, rng, n=4_000_000):
+    """``P(t in box)`` under the PG by rejection sampling (Gaussian draws kept with probability
+    ``(1+|x|²)⁻²``); relative standard error below 0.5 % for ``P >= 0.02``."""
+    y = rng.multivariate_normal(mean, cov, size=n)
+    keep = rng.random(n) < (1.0 + np.sum(y[:, :3] ** 2, axis=1)) ** -2
+    inside = box.contains(y[keep, 3:])
+    assert inside.sum() > 20_000
+    return inside.mean()
+
+
+@pytest.mark.parametrize(
+    "name, t_mean",
+    [
+        ("inside", (0.0, 0.0, 1.0)),
+        ("face", (0.5, 0.0, 1.0)),  # centred on the face x = 0.5
+        ("outside", (0.54, 0.0, 1.0)),  # 2 sd outside the face
+        ("edge", (0.5, -0.5, 1.0)),  # two faces cut
+    ],
+)
+def test_uniform_times_pg_is_the_truncated_product(name, t_mean):
+    """Evidence within 5 % of importance sampling, >= 99 % of fused samples inside the box and
+    KL(exact || fused) small; rotation and translation correlated so the Haar factor matters."""
+    rng = np.random.default_rng(31)
+    p, mean, cov = yaw(30), np.r_[0, 0, 0, t_mean], pg_cov(10, 0.02, corr=0.5)
+    U = mp.MPG.uniform(BOX)
+    F = mp.fuse(mp.PG(p, mean, cov), U, reduce=False)
+    q, t = ref_sample_pg(p, mean, cov, 200_000, rng)
+    inside = U.box.contains(t)
+    P = _box_mass(mean, cov, U.box, rng)
+    log_ev = np.log(P) - np.log(np.pi**2 * U.box.volume)  # ∫ pg u = P(t in box) / (π² V)
+    assert abs(np.exp(F.meta["log_evidence"] - log_ev) - 1) <= 0.05
+    _, ts, _ = F.sample(20_000, rng)
+    assert U.box.contains(ts).mean() >= 0.99
+    # exact posterior = pg restricted to the box / P; its samples are the reference's inside ones
+    lp = ref_pg_logpdf(q[inside], t[inside], p, mean, cov) - np.log(P)
+    kl = float(np.mean(lp - F.log_pdf(q[inside], t[inside])))
+    assert kl <= 0.03
+
+
+@pytest.mark.parametrize("reduce", [True, False])
+def test_uniform_times_far_pg_has_negligible_evidence(reduce):
+    """A PG 5 m outside the box: the product is a thin layer at the face, mass ~ e^-31268
+    (the Gaussian tail, log_ndtr); before, it scored log 1/(π² V) = -2.29 as if inside."""
+    rng = np.random.default_rng(32)
+    p, mean, cov = yaw(30), np.r_[0, 0, 0, 5.5, 0, 1.0], pg_cov(10, 0.02, corr=0.5)
+    U = mp.MPG.uniform(BOX)
+    F = mp.fuse(mp.PG(p, mean, cov), U, reduce=reduce)
+    # the translation marginal along x is N(5.5, 0.02²) (correlation only with rotation x)
+    from scipy.special import log_ndtr
+
+    expected = log_ndtr((0.5 - 5.5) / 0.02) - np.log(np.pi**2 * U.box.volume)
+    assert abs(F.meta["log_evidence"] - expected) <= 1e-3 * abs(expected)
+    _, ts, _ = F.sample(20_000, rng)
+    assert U.box.contains(ts).mean() >= 0.99
+
+
+def test_uniform_mixture_times_mixture_weights_follow_the_box():
+    """A two-mode mixture with a uniform, fused with a mixture whose uniform box holds one mode
+    only: the mode outside that box gets (almost) nothing from the uniform product."""
+    B = mp.MPG.from_weights(
+        np.stack([yaw(0), yaw(90)]),
+        np.array([[0, 0, 0, 0, 0, 1.0], [0, 0, 0, 3.0, 0, 1.0]]),
+        np.array([pg_cov(5, 0.01)] * 2),
+        [0.5, 0.5],
+    )
+    U = mp.MPG.uniform(BOX)
+    F = mp.fuse(U, B, reduce=False)
+    far = F.mean[:, 3] > 1.0  # recentred pieces keep their translation mean
+    assert F.weights[far].sum() < 1e-12
+    assert np.isclose(F.meta["log_evidence"], np.log(0.5) - np.log(np.pi**2 * U.box.volume))
