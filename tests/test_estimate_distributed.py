@@ -59,9 +59,15 @@ def slow_estimate(frame, models, cfg, rng):
     return ests
 
 
+def slow_fingerprint(cfg):
+    """The settings that change results: not the log folder (a resumed run logs elsewhere)."""
+    return {"real": cfg["real"]}
+
+
 def slow_estimator(log_dir: Path, delay: float = 0.4) -> Estimator:
     log_dir.mkdir(parents=True, exist_ok=True)
-    return Estimator(slow_estimate, functools.partial(slow_config, log_dir=log_dir, delay=delay))
+    return Estimator(slow_estimate, functools.partial(slow_config, log_dir=log_dir, delay=delay),
+                     slow_fingerprint)  # fmt: skip
 
 
 def worker_logs(log_dir: Path) -> dict[int, list[tuple[str, int]]]:

@@ -198,14 +198,14 @@ def connect(scheduler: str | None = None, scheduler_file=None, *,
 
 
 def _models_key(paths: list[str], obj_ids) -> tuple:
-    """Cache key of loaded models: paths, object ids, and every file's size and mtime."""
+    """Cache key of loaded models: paths, object ids, and the size and mtime of every file
+    the models are loaded from (:func:`mpgpose.pipeline.run_folder.model_files`)."""
+    from .run_folder import model_files
+
     files = []
-    for p in paths:
-        root = Path(p)
-        found = [root] if root.is_file() else sorted(q for q in root.rglob("*") if q.is_file())
-        for q in found:
-            st = q.stat()
-            files.append((str(q), st.st_size, st.st_mtime_ns))
+    for q in model_files(paths):
+        st = q.stat()
+        files.append((str(q), st.st_size, st.st_mtime_ns))
     return (tuple(paths), tuple(obj_ids or ()), tuple(files))
 
 
