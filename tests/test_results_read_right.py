@@ -8,6 +8,8 @@ import io
 import json
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -185,3 +187,38 @@ def test_teach_single_mesh_obj_id(tmp_path):
     assert json.loads((taught / "features.json").read_text())["obj_id"] == 7
     assert load_model(taught).obj_id == 7
     assert load_model(tmp_path / "saltbox.ply").obj_id == 7
+
+
+# ---------------------------------------------------------------------- --help at 80 columns
+def _commands() -> list[str]:
+    import typer
+
+    from mpgpose.cli.main import app
+
+    return sorted(typer.main.get_command(app).commands)
+
+
+def _check_help_text(text: str, where: str) -> None:
+    assert text.strip(), where
+    for line in text.splitlines():
+        assert len(line) <= 80, (where, line)
+        assert "…" not in line, (where, line)  # rich's cut
+        if not line.lstrip().startswith("Usage:"):
+            assert not line.rstrip().endswith("..."), (where, line)  # click's cut
+
+
+def test_every_help_fits_80_columns(monkeypatch):
+    monkeypatch.setenv("COLUMNS", "80")
+    cmds = _commands()
+    assert {"estimate", "evaluate", "teach"} <= set(cmds)
+    for args in [[], *[[c] for c in cmds]]:
+        code, out, err = run_cli([*args, "--help"])
+        assert code == 0, (args, err)
+        _check_help_text(out, " ".join(args) or "mpgpose")
+    # the console script itself, where the terminal width comes from COLUMNS
+    exe = Path(sys.executable).with_name("mpgpose")
+    res = subprocess.run([str(exe), "estimate", "--help"], capture_output=True, text=True,
+                         env={**os.environ, "COLUMNS": "80"}, timeout=120)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    _check_help_text(res.stdout, "estimate (console script)")
+    assert "configs/estimate.yaml" in res.stdout  # rich cut it to "configs/estimate.y…"

@@ -41,6 +41,9 @@ def main(argv: list[str] | None = None) -> None:
         print(f"mpgpose: error: {exc}", file=sys.stderr)
         sys.exit(2)
     except _UsageError as exc:  # bad option values, unknown options, ...
+        if type(exc).__name__ == "NoArgsIsHelpError":  # bare `mpgpose`: its help, as click does
+            print(exc.format_message(), file=sys.stderr)
+            sys.exit(2)
         where = exc.ctx.command_path if exc.ctx is not None else "mpgpose"
         msg = " ".join(exc.format_message().split())
         if msg:  # an empty message: bare `mpgpose`, whose help was just printed
