@@ -81,8 +81,9 @@ def estimate_cmd(
     left: Path = typer.Option(None, "--left", help="Single frame: left stereo image."),
     right: Path = typer.Option(None, "--right", help="Single frame: right stereo image."),
     camera: Path = typer.Option(
-        None, "--camera", help="Single frame: JSON/YAML with cam_K (9 numbers) and depth_scale; "
-        "for stereo baseline (mm), or K1, D1, K2, D2, R, T (mm) of a raw pair."),
+        None, "--camera", help="Single frame: JSON/YAML with cam_K (9 numbers) or fx, fy, cx, cy "
+        "(pixels) and depth_scale; for stereo baseline (mm), or K1, D1, K2, D2, R, T (mm) of a "
+        "raw pair."),
     scene_id: int = typer.Option(0, "--scene-id", help="Single frame: the scene id to write."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
     debug: bool = typer.Option(
