@@ -1,6 +1,9 @@
 """The ``estimate`` run loop: dataset frames -> per-object posteriors on disk (docs/estimate.md).
 
-For every planned frame (scenes from :func:`mpgpose.io.dataset.list_scenes`, image ids from
+The output folder is locked for the run and must carry the run's fingerprint (same settings,
+models and inputs) before finished frames are resumed; ``force`` discards them instead; a
+killed run's leftovers are removed (:mod:`mpgpose.pipeline.run_folder`). Then, for every
+planned frame (scenes from :func:`mpgpose.io.dataset.list_scenes`, image ids from
 ``scene_camera.json``, filtered by ``im_ids`` and capped by ``max_frames``) whose ``done.json``
 does not exist yet:
 
@@ -22,7 +25,9 @@ they all feed the same result handling in :func:`run_estimate`.
 Failures: a frame that raises is recorded with its reason. With ``keep_going`` the run goes on;
 without it the first failure stops the run (frames already finished stay, the run files are
 still written) and :class:`FrameFailed` is raised (``exit_code`` 2 for user mistakes,
-:class:`~mpgpose.errors.MpgposeError`, 1 for internal errors).
+:class:`~mpgpose.errors.MpgposeError`, 1 for internal errors). SIGINT/SIGTERM stop the run
+after the frame being committed, the run files are still written, and
+:class:`~mpgpose.pipeline.interrupts.RunInterrupted` is raised (exit code 130).
 """
 
 from __future__ import annotations
