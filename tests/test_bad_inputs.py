@@ -374,6 +374,24 @@ def test_full_disk_while_writing_results_csv(tmp_path, capfd, monkeypatch):
     assert not [p.name for p in out.iterdir() if p.name.startswith(".results.csv")]
 
 
+def test_full_disk_while_writing_a_frame(tmp_path, capfd, monkeypatch):
+    """ENOSPC while a frame folder is written: exit 2, one line naming the frame's folder, no
+    frame folder (complete or not at all) and no .partial folder left."""
+    real = pathlib.Path.write_bytes
+
+    def full_disk(self, *a, **kw):
+        if self.parent.name.endswith(".partial"):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(pathlib.Path, "write_bytes", full_disk)
+    out = tmp_path / "out"
+    r = cli(capfd, "estimate", SALT, "--model", M1, "--out", out, "--max-frames", "1",
+            "--no-progress")  # fmt: skip
+    assert_one_clear_line(*r, ["000000_000000", "cannot write", os.strerror(errno.ENOSPC)])
+    assert not any((out / "frames").iterdir())
+
+
 # ---------------------------------------------------------------------- evaluate
 @pytest.fixture
 def run_dir(tmp_path, capfd) -> Path:
@@ -453,7 +471,7 @@ def test_missing_mesh_texture_one_warning_then_normal_run(tmp_path):
 
 
 def test_enough_cases():
-    n = len(DATASET_CASES) + len(SINGLE_CASES) + len(OUT_CASES) + 4  # + disk + 3 evaluate
+    n = len(DATASET_CASES) + len(SINGLE_CASES) + len(OUT_CASES) + 5  # + 2 disk + 3 evaluate
     assert n >= 30, n
 
 

@@ -28,7 +28,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as exc:
-        raise _output_error(exc, path) from None
+        raise output_error(exc, path) from None
     os.close(fd)
     tmp_path = Path(tmp)
     try:
@@ -42,11 +42,12 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp_path.unlink()
         if isinstance(exc, OSError):
-            raise _output_error(exc, path) from None
+            raise output_error(exc, path) from None
         raise
 
 
-def _output_error(exc: OSError, path: Path) -> OutputError:
+def output_error(exc: OSError, path: str | os.PathLike) -> OutputError:
+    """The :class:`OutputError` of ``exc`` raised while writing ``path``."""
     return OutputError(f"cannot write: {exc.strerror or exc}", file=str(path))
 
 

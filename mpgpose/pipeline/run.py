@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, MpgposeError
-from ..io.atomic import check_output_folder, write_bytes_atomic, write_text_atomic
+from ..io.atomic import check_output_folder, output_error, write_bytes_atomic, write_text_atomic
 from ..io.dataset import RESULTS_CSV, STATUS_JSON, SUMMARY_JSON, frame_dir, list_scenes
 from .frames import (
     FrameConfig,
@@ -486,6 +486,8 @@ def commit_frame(out: Path, rec: dict, debug: bool = False) -> dict:
             shutil.rmtree(final)
         os.replace(tmp, final)
         tmp = None
+    except OSError as exc:  # full disk, permissions: the user's to fix (exit 2), one line
+        _failed(rec, output_error(exc, final), debug)
     except Exception as exc:
         _failed(rec, exc, debug)
     finally:
