@@ -189,6 +189,15 @@ def test_model_and_input_file_changes_are_seen(tmp_path):
         run()
 
 
+def test_output_folder_inside_the_dataset_resumes(tmp_path):
+    scene = tmp_path / "scene"
+    shutil.copytree(SALT, scene)
+    out = scene / "rgb" / "est"  # its files are not part of the input's fingerprint
+    run_estimate(ter.opts(out, dataset=scene, max_frames=1), ter.estimator(scene))
+    s = run_estimate(ter.opts(out, dataset=scene, max_frames=2), ter.estimator(scene))
+    assert s.doc["counts"]["skipped"] == 1 and s.doc["counts"]["done"] == 1
+
+
 def test_folder_without_fingerprint_refused_unless_force(tmp_path, monkeypatch, capsys):
     out = tmp_path / "out"
     run_estimate(ter.opts(out, max_frames=1), ter.estimator())

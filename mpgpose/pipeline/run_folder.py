@@ -106,26 +106,30 @@ def _taught_mesh(taught: Path) -> Path | None:
     return (taught / rel).resolve() if isinstance(rel, str) and rel else None
 
 
-def _listing_digest(folder: Path) -> str:
-    """SHA-256 of the names and sizes of every file under ``folder`` (a cheap image check:
-    reading every image would cost as much as loading the frames)."""
+def _listing_digest(folder: Path, skip: Path) -> str:
+    """SHA-256 of the names and sizes of every file under ``folder`` but those under ``skip``
+    (the output folder, when it is inside the dataset); a cheap image check: reading every
+    image would cost as much as loading the frames."""
     h = hashlib.sha256()
     for p in _files_under(folder):
+        if p.is_relative_to(skip):
+            continue
         h.update(f"{p.relative_to(folder).as_posix()}\t{p.stat().st_size}\n".encode())
     return h.hexdigest()
 
 
-def _scene_fingerprint(scene: Path) -> dict:
+def _scene_fingerprint(scene: Path, skip: Path) -> dict:
     """``{path: sha256}`` of a scene's top-level files (its JSON files) and ``{path: listing
-    digest}`` of its sub-folders (``rgb/``, ``depth/``, ...)."""
+    digest}`` of its sub-folders (``rgb/``, ``depth/``, ...), the output folder ``skip`` left
+    out."""
     files, folders = {}, {}
     for p in sorted(scene.iterdir()):
-        if p.name.startswith("."):
+        if p.name.startswith(".") or p == skip:
             continue
         if p.is_file():
             files[str(p)] = sha256_file(p)
         elif p.is_dir():
-            folders[str(p)] = _listing_digest(p)
+            folders[str(p)] = _listing_digest(p, skip)
     return {"files": files, "folders": folders}
 
 
@@ -148,7 +152,7 @@ def make_fingerprint(opts, estimator_settings, frame_settings: dict, scene_paths
     if opts.dataset is not None:
         inputs["dataset"] = str(Path(opts.dataset).resolve())
         for sc in sorted({Path(s).resolve() for s in scene_paths}):
-            fp = _scene_fingerprint(sc)
+            fp = _scene_fingerprint(sc, Path(opts.out).resolve())
             inputs["files"].update(fp["files"])
             inputs["folders"].update(fp["folders"])
     if opts.single is not None:
