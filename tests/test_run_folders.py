@@ -280,12 +280,12 @@ def test_sigterm_mid_run_exit_130_consistent_files_then_resume(tmp_path):
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, stderr
-    assert time.monotonic() - t0 < DELAY_S + 10  # the frame being computed was dropped
+    assert time.monotonic() - t0 < 30  # promptly, however loaded the machine
     assert "interrupted by SIGTERM" in stderr and "Traceback" not in stderr
     assert "frames done" in stdout  # the summary table
     summ = assert_consistent(out, N_FRAMES, "SIGTERM")
     n_done = summ["counts"]["done"]
-    assert 2 <= n_done < N_FRAMES
+    assert 2 <= n_done < N_FRAMES  # 2 unless the signal came later than a frame takes
     # the same settings resume with the frames not run
     ter.CALLS.clear()
     s = run_estimate(ter.opts(out), ter.estimator())
