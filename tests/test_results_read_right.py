@@ -210,7 +210,7 @@ def _check_help_text(text: str, where: str) -> None:
 def test_every_help_fits_80_columns(monkeypatch):
     monkeypatch.setenv("COLUMNS", "80")
     cmds = _commands()
-    assert {"estimate", "evaluate", "teach"} <= set(cmds)
+    assert {"estimate", "evaluate", "teach", "export-bop"} <= set(cmds)
     for args in [[], *[[c] for c in cmds]]:
         code, out, err = run_cli([*args, "--help"])
         assert code == 0, (args, err)
@@ -222,3 +222,94 @@ def test_every_help_fits_80_columns(monkeypatch):
     assert res.returncode == 0, res.stderr
     _check_help_text(res.stdout, "estimate (console script)")
     assert "configs/estimate.yaml" in res.stdout  # rich cut it to "configs/estimate.y…"
+
+
+# ---------------------------------------------------------------------- export-bop
+def _run_folder(tmp_path: Path) -> tuple[Path, dict]:
+    """A run folder: results.csv and two frames' mixtures with known modes."""
+    from mpgpose.io.dataset import object_stem
+
+    run = tmp_path / "run"
+    p0 = _wxyz(Rotation.random(random_state=8))
+    p1 = _wxyz(_rot(p0) * Rotation.from_rotvec([0, 0, np.pi]))  # a 180° flip: its own mode
+    p0b = _wxyz(_rot(p0) * Rotation.from_rotvec([0.002, 0, 0]))  # 0.1°: same mode as p0
+    cov = np.diag([0.01] * 3 + [0.001] * 3) ** 2
+    t0, t1 = np.array([0.1, 0.0, 0.8]), np.array([0.1, 0.002, 0.8])
+    a = MPG.from_weights([p0, p0b, p1], np.c_[np.zeros((3, 3)), [t0, t0 + 1e-4, t1]],
+                         [cov] * 3, [0.5, 0.2, 0.25], 0.05, ([-1] * 3, [1] * 3))  # fmt: skip
+    b = MPG.from_weights([p1], np.r_[0, 0, 0, t1][None], [cov], [1.0])
+    for (sid, iid), m in {(0, 3): a, (0, 4): b}.items():
+        stem = object_stem(run, sid, iid, 5)
+        stem.parent.mkdir(parents=True)
+        m.save(Path(str(stem) + ".mixture.json"))
+
+    def row(sid, iid, score, q, t, tm):
+        R = " ".join(repr(float(x)) for x in _rot(q).as_matrix().reshape(-1))
+        return f"{sid},{iid},5,{score!r},{R},{' '.join(repr(x * 1000) for x in t)},{tm!r}"
+
+    text = "\n".join(["scene_id,im_id,obj_id,score,R,t,time", row(0, 3, 0.7, p0, t0, 0.25),
+                      row(0, 4, 1.0, p1, t1, 0.5)]) + "\n"  # fmt: skip
+    (run / "results.csv").write_text(text)
+    expect = {(0, 3): [(0.7, p0, t0), (0.25, p1, t1)], (0, 4): [(1.0, p1, t1)]}
+    return run, expect
+
+
+def test_export_bop_names_rows_and_top_k(tmp_path):
+    run, expect = _run_folder(tmp_path)
+    base = ["export-bop", str(run), "--method", "mpgpose-v1", "--dataset", "lmo", "--split"]
+    code, out, err = run_cli([*base, "test"])
+    assert code == 0, err
+    dest = run / "mpgpose-v1_lmo-test.csv"
+    assert dest.read_text() == (run / "results.csv").read_text() and str(dest) in out
+    # top-k: every mode of each object as a scored row, heaviest first
+    code, _, err = run_cli([*base, "test-primesense", "--top-k", "3", "-o", str(tmp_path / "b")])
+    assert code == 0, err
+    lines = (tmp_path / "b" / "mpgpose-v1_lmo-test-primesense.csv").read_text().splitlines()
+    assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time"
+    got: dict = {}
+    for ln in lines[1:]:
+        c = ln.split(",")
+        got.setdefault((int(c[0]), int(c[1])), []).append(c)
+    assert sorted(got) == sorted(expect)
+    for key, modes in expect.items():
+        assert len(got[key]) == len(modes)
+        for c, (score, q, t) in zip(got[key], modes, strict=True):
+            assert int(c[2]) == 5 and float(c[6]) == {(0, 3): 0.25, (0, 4): 0.5}[key]
+            assert float(c[3]) == pytest.approx(score, rel=1e-12)
+            R = np.array(c[4].split(), float).reshape(3, 3)
+            assert (Rotation.from_matrix(R).inv() * _rot(q)).magnitude() < 1e-9
+            np.testing.assert_allclose(np.array(c[5].split(), float), t * 1000, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (["--method", "my_method"], ["--method", "no '_'"]),
+        (["--dataset", "lm-o"], ["--dataset"]),
+        (["--split", "test_all"], ["--split"]),
+        (["--top-k", "0"], ["--top-k", ">= 1"]),
+        (["--top-k", "2", "--drop-mixture"], ["mixture.json", "--top-k"]),
+        (["-o", "FILE"], ["--out", "file"]),
+        (["--no-results"], ["results.csv"]),
+    ],
+)
+def test_export_bop_mistakes(tmp_path, args, needles):
+    run, _ = _run_folder(tmp_path)
+    (tmp_path / "FILE").write_text("x")
+    opts = {"--method": "m", "--dataset": "lmo", "--split": "test"}
+    extra = []
+    it = iter(args)
+    for a in it:
+        if a == "--drop-mixture":
+            next(run.glob("frames/*/obj_*.mixture.json")).unlink()
+        elif a == "--no-results":
+            (run / "results.csv").unlink()
+        elif a in opts:
+            opts[a] = next(it)
+        else:
+            v = next(it)
+            extra += [a, str(tmp_path / v) if v == "FILE" else v]
+    before = sorted(p.name for p in run.iterdir())
+    argv = ["export-bop", str(run), *[x for kv in opts.items() for x in kv], *extra]
+    _one_error_line(*run_cli(argv), *needles)
+    assert sorted(p.name for p in run.iterdir()) == before  # nothing written

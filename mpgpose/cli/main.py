@@ -27,6 +27,7 @@ _COMMAND_MODULES = [
     "mpgpose.cli.evaluate_cmd",
     "mpgpose.cli.depth_cmd",
     "mpgpose.cli.estimate_cmd",
+    "mpgpose.cli.export_bop_cmd",
 ]
 
 for _name in _COMMAND_MODULES:
