@@ -142,4 +142,4 @@ def export_bop_cmd(
     dest = dest_dir / name
     write_text_atomic(dest, text)
     n = text.count("\n") - 1
-    typer.echo(f"wrote {dest} ({n} rows)")
+    typer.echo(f"wrote {dest} ({n} row{'' if n == 1 else 's'})")
