@@ -53,7 +53,10 @@ def evaluate_cmd(
         help="Per (method, GT instance) rows as CSV (default OUT/evaluation.csv).",
     ),
     max_points: int = typer.Option(
-        2000, "--max-points", help="Random model-vertex subset size (convex hull always added)."
+        2000,
+        "--max-points",
+        help="Random model-vertex subset size for MSSD and MSPD (convex "
+        "hull always added); ADD and ADD-S use every vertex.",
     ),
     plots: Path = typer.Option(
         None, "--plots", help="Also write error histograms and the calibration plot (PNG) here."
