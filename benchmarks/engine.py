@@ -161,6 +161,40 @@ def bench_uniform_product(rng):
     return out
 
 
+def bench_fusion_distance(rng):
+    """Issue 12 item 2: PG x PG with tangent points far apart. Log evidence minus importance
+    sampling (3e5 draws from ½ pA + ½ pB, weights pA pB / proposal) and KL(exact || fused)."""
+    out = {}
+    cases = [("same_180", None, 180.0), ("s0.1_40", 0.1, 40.0), ("s0.3_40", 0.3, 40.0),
+             ("s0.3_120", 0.3, 120.0), ("s1.0_120", 1.0, 120.0),
+             ("s1.0_179.9", 1.0, 179.9)]  # fmt: skip
+    for name, s, sep in cases:
+        if s is None:  # one distribution, written with exactly antipodal tangents
+            c = np.diag([0.05**2] * 3 + [0.01**2] * 3)
+            A = mp.PG([1.0, 0, 0, 0], np.r_[0, 0, 1, 0, 0, 1.0], c)
+            B = mp.PG([0.0, 0, 0, 1], np.r_[0, 0, -1, 0, 0, 1.0], c)
+        else:
+            c = np.diag([s * s] * 3 + [0.01**2] * 3)
+            A = mp.PG(_yaw(0), np.r_[0, 0, 0, 0, 0, 1.0], c)
+            B = mp.PG(_yaw(sep), np.r_[0, 0, 0, 0, 0, 1.0], c)
+        qa, ta, _ = A.sample(150_000, rng)
+        qb, tb, _ = B.sample(150_000, rng)
+        q, t = np.concatenate([qa, qb]), np.concatenate([ta, tb])
+        la, lb = A.log_pdf(q, t), B.log_pdf(q, t)
+        lw = la + lb - (np.logaddexp(la, lb) - np.log(2))
+        log_ev = float(np.log(np.mean(np.exp(lw - lw.max()))) + lw.max())
+        w = np.exp(lw - lw.max())
+        w /= w.sum()
+        try:
+            F = mp.fuse(A, B, reduce=False)
+        except mp.errors.ValidationError:
+            out[f"{name}_nats"] = float("nan")  # "do not overlap"
+            continue
+        out[f"{name}_nats"] = F.meta["log_evidence"] - log_ev
+        out[f"{name}_kl"] = float(w @ (la + lb - log_ev - F.log_pdf(q, t)))
+    return out
+
+
 def main() -> None:
     rng = np.random.default_rng(2026)
     print(f"# mpgpose engine benchmark — {platform.processor() or platform.machine()}, "
@@ -168,7 +202,8 @@ def main() -> None:
     mp.normalizer(np.zeros((1, 3)), np.eye(3)[None])  # load coefficients before timing
     res = {"normalizer": bench_normalizer(rng), "fusion": bench_fusion(rng),
            "composition": bench_composition(rng),
-           "uniform_x_pg": bench_uniform_product(rng)}  # fmt: skip
+           "uniform_x_pg": bench_uniform_product(rng),
+           "fusion_distance": bench_fusion_distance(rng)}  # fmt: skip
     for group, vals in res.items():
         print(f"\n[{group}]")
         for k, v in vals.items():
