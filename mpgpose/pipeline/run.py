@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import io
 import json
+import logging
 import math
 import os
 import shutil
@@ -275,7 +276,14 @@ def _init_process(payload: dict) -> None:
     _STATE.clear()
     _STATE.update(payload)
     if _STATE.get("models") is None:
-        _STATE["models"] = load_models(payload["model_paths"], payload["obj_ids"])
+        # the parent process loaded these models first and printed their warnings (a missing
+        # texture): one line per run, not one more per worker
+        mesh_log = logging.getLogger("mpgpose.objects.mesh")
+        was, mesh_log.disabled = mesh_log.disabled, True
+        try:
+            _STATE["models"] = load_models(payload["model_paths"], payload["obj_ids"])
+        finally:
+            mesh_log.disabled = was
     det = payload.get("detections_path")
     _STATE["detections"] = read_detections(det) if det is not None else None
     _STATE["scenes"] = {}
