@@ -88,6 +88,24 @@ def test_modes_group_by_mahalanobis_radius_and_choose_by_mass():
     np.testing.assert_allclose(best.t, mu_a[3:], atol=1e-15)
 
 
+def test_top_modes_equal_the_head_of_the_full_list():
+    rng = np.random.default_rng(5)
+    K = 60
+    centres = _wxyz(Rotation.random(6, random_state=6))  # 6 clusters of 10 nearby components
+    tangent = np.stack([_wxyz(_rot(centres[k % 6]) * Rotation.from_rotvec(rng.normal(0, 0.01, 3)))
+                        for k in range(K)])  # fmt: skip
+    mean = np.c_[np.zeros((K, 3)), rng.normal(0, 0.002, (K, 3)) + np.arange(K)[:, None] % 6]
+    cov = np.tile(np.diag([0.01] * 3 + [0.002] * 3) ** 2, (K, 1, 1))
+    m = MPG.from_weights(tangent, mean, cov, rng.uniform(0.1, 1.0, K))
+    full = mixture_modes(m)
+    assert len(full) < K and sum(len(mo.members) for mo in full) == K
+    for top in (1, 2, 3, 100):
+        head = mixture_modes(m, top=top)
+        assert [mo.seed for mo in head] == [mo.seed for mo in full[:top]]
+        assert [mo.mass for mo in head] == pytest.approx([mo.mass for mo in full[:top]])
+    assert main_mode(m).seed == full[0].seed
+
+
 def test_mode_pose_and_empty_mixture():
     from mpgpose.pipeline import run as run_mod
 

@@ -97,7 +97,7 @@ def bop_results_text(run_dir: str | Path, top_k: int = 1) -> str:
             raise InputError(f"--top-k needs the mixture of results.csv's row (scene {sid}, "
                              f"image {iid}, object {oid})", file=str(mp))  # fmt: skip
         doc = frames.setdefault((sid, iid), {"time_s": tm, "results": []})
-        for mode in mixture_modes(load_mixture(mp))[:top_k]:
+        for mode in mixture_modes(load_mixture(mp), top=top_k):
             doc["results"].append({"obj_id": oid, "score": mode.mass,
                                    "R": quat_to_matrix(mode.q).reshape(-1).tolist(),
                                    "t_mm": (mode.t * 1000.0).tolist()})  # fmt: skip

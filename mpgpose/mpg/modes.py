@@ -74,8 +74,8 @@ def mean_poses(m: MPG) -> tuple[np.ndarray, np.ndarray]:
     return q, m.mean[:, 3:].copy()
 
 
-def mixture_modes(m: MPG, radius: float = MODE_RADIUS) -> list[Mode]:
-    """All modes of ``m`` by the rule of the module docstring, heaviest mass first.
+def mixture_modes(m: MPG, radius: float = MODE_RADIUS, top: int | None = None) -> list[Mode]:
+    """The modes of ``m`` by the rule of the module docstring, heaviest mass first.
 
     Parameters
     ----------
@@ -83,11 +83,14 @@ def mixture_modes(m: MPG, radius: float = MODE_RADIUS) -> list[Mode]:
         Any mixture; a uniform-only one has no modes (empty list).
     radius : float
         Mahalanobis radius (``> 0``) of a mode around its seed.
+    top : int, optional
+        Return only the ``top`` heaviest modes (the same as the first ``top`` of the full list).
+        The search stops once the weight not yet in a mode cannot make a heavier one.
 
     Returns
     -------
-    list of Mode, sorted by decreasing ``mass`` (ties: earlier seed first). Every component
-    belongs to exactly one mode; the masses add up to ``1 − uniform_weight``.
+    list of Mode, sorted by decreasing ``mass`` (ties: earlier seed first). Without ``top``,
+    every component belongs to exactly one mode and the masses add up to ``1 − uniform_weight``.
 
     Notes
     -----
@@ -102,9 +105,14 @@ def mixture_modes(m: MPG, radius: float = MODE_RADIUS) -> list[Mode]:
     free = np.ones(K, bool)
     L = m.chol
     modes: list[Mode] = []
+    left = float(np.sum(w))  # weight not yet in a mode: bounds every later mode's mass
     for s in order:
         if not free[s]:
             continue
+        if top is not None and len(modes) >= top:
+            kth = sorted((mo.mass for mo in modes), reverse=True)[top - 1]
+            if left <= kth:  # a later mode would lose even a tie (later seed)
+                break
         cand = np.flatnonzero(free)
         with np.errstate(divide="ignore", invalid="ignore"):  # 180° from p_s: no chart point
             x = to_chart(np.broadcast_to(m.tangent[s], (len(cand), 4)), q[cand])
@@ -118,14 +126,15 @@ def mixture_modes(m: MPG, radius: float = MODE_RADIUS) -> list[Mode]:
         mem = np.concatenate([[s], mem[mem != s]])
         mem = mem[np.argsort(-m.log_weight[mem], kind="stable")]
         free[mem] = False
+        left -= float(np.sum(w[mem]))
         modes.append(Mode(int(s), mem, float(np.sum(w[mem])), q[s].copy(), t[s].copy()))
     idx = sorted(range(len(modes)), key=lambda i: -modes[i].mass)  # stable: earlier seed first
-    return [modes[i] for i in idx]
+    return [modes[i] for i in idx][:top]
 
 
 def main_mode(m: MPG, radius: float = MODE_RADIUS) -> Mode | None:
     """The chosen mode of ``m`` (largest mass, :func:`mixture_modes`); None without components."""
-    modes = mixture_modes(m, radius)
+    modes = mixture_modes(m, radius, top=1)
     return modes[0] if modes else None
 
 
