@@ -148,3 +148,49 @@ def test_fusion_at_any_tangent_distance(case, max_nats, max_kl):
     assert abs(F.meta["log_evidence"] - log_ev) <= max_nats
     kl = float(w @ (lp - F.log_pdf(q, t)))
     assert kl <= max_kl
+
+
+# ------------------------------------------------------------------ 7. inputs of the Python API
+def _raises_input_error(fn, field_part):
+    with pytest.raises(mp.errors.InputError) as info:
+        fn()
+    assert field_part in str(info.value)
+
+
+def test_normalizer_rejects_bad_covariances():
+    _raises_input_error(lambda: mp.normalizer(np.zeros(3), np.diag([1.0, 1.0, -1.0])), "positive")
+    _raises_input_error(lambda: mp.normalizer(np.zeros(3), np.full((3, 3), np.nan)), "NaN")
+    _raises_input_error(lambda: mp.normalizer(np.zeros(3), np.ones((2, 2))), "cov_rr")
+    bad = np.eye(3)
+    bad[0, 1] = 0.5
+    _raises_input_error(lambda: mp.normalizer(np.zeros(3), bad), "symmetric")
+
+
+def test_mixture_inputs_raise_the_library_errors():
+    cov = pg_cov(5, 0.01)
+    _raises_input_error(lambda: mp.PG(yaw(0), np.zeros(5), cov), "components.mean")
+    _raises_input_error(lambda: mp.MPG.uniform(([-1, -1, -np.inf], [1, 1, 1])), "box_min")
+    _raises_input_error(lambda: mp.MPG.uniform(([-1, -1, 0], [1, 1, np.inf])), "box_max")
+    A = mp.PG(yaw(0), np.r_[0, 0, 0, 0, 0, 1.0], cov)
+    rng = np.random.default_rng(0)
+    _raises_input_error(lambda: A.sample(2.5, rng), "n")
+    _raises_input_error(lambda: A.sample(-1, rng), "n")
+    _raises_input_error(lambda: A.log_pdf([[np.nan, 0, 0, 1]], [[0, 0, 1]]), "q[0]")
+    _raises_input_error(lambda: A.log_pdf([[1, 0, 0, 0]], [[0, np.nan, 1]]), "t[0]")
+    _raises_input_error(lambda: A.log_pdf([[1, 0, 0, 0]] * 2, [[0, 0, 1]]), "t")
+    shear = np.eye(4)
+    shear[0, 1] = 0.3
+    _raises_input_error(lambda: mp.compose(A, shear), "rigid")
+    mirror = np.diag([1.0, 1.0, -1.0, 1.0])
+    _raises_input_error(lambda: mp.compose(mirror, A), "rigid")
+    _raises_input_error(lambda: mp.compose(A, ([1, 0, 0, np.nan], [0, 0, 0])), "pose")
+
+
+def test_hand_typed_quaternions_are_normalized():
+    """A quaternion typed to 4 decimals (norm off by ~1e-5) is a rotation, not an error."""
+    q = np.array([0.7071, 0.0, 0.0, 0.7071])  # norm 0.99999
+    A = mp.PG(q, np.r_[0, 0, 0, 0, 0, 1.0], pg_cov(5, 0.01))
+    assert abs(np.linalg.norm(A.tangent[0]) - 1.0) < 1e-15
+    assert np.allclose(A.tangent[0], q / np.linalg.norm(q))
+    with pytest.raises(mp.errors.InputError):
+        mp.PG([1.1, 0, 0, 0], np.zeros(6), pg_cov(5, 0.01))  # not near a unit quaternion

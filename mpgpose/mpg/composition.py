@@ -43,12 +43,34 @@ def _as_exact_pose(x) -> tuple[np.ndarray, np.ndarray] | None:
     if isinstance(x, MPG):
         return None
     if isinstance(x, tuple | list) and len(x) == 2:
-        q = np.asarray(x[0], dtype=float).reshape(4)
-        t = np.asarray(x[1], dtype=float).reshape(3)
-        return q / np.linalg.norm(q), t
-    arr = np.asarray(x, dtype=float)
+        try:
+            q = np.asarray(x[0], dtype=float).reshape(4)
+            t = np.asarray(x[1], dtype=float).reshape(3)
+        except (TypeError, ValueError) as exc:
+            raise ValidationError("expected a pose (q (4,), t (3,))", field="pose") from exc
+        n = np.linalg.norm(q)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(t)) and n > 0):
+            raise ValidationError("pose must be finite with a non-zero quaternion", field="pose")
+        return q / n, t
+    try:
+        arr = np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError("expected an MPG, a (q, t) pair or a 4x4 pose matrix") from exc
     if arr.shape == (4, 4):
-        return matrix_to_quat(arr[:3, :3]), arr[:3, 3].copy()
+        R = arr[:3, :3]
+        # A rigid transform: finite, orthonormal rotation block with det +1, last row 0 0 0 1.
+        rigid = (
+            np.all(np.isfinite(arr))
+            and np.allclose(R.T @ R, np.eye(3), atol=1e-6)
+            and np.linalg.det(R) > 0
+            and np.allclose(arr[3], [0, 0, 0, 1], atol=1e-12)
+        )
+        if not rigid:
+            raise ValidationError(
+                "4x4 pose matrix must be rigid (orthonormal rotation, det +1, last row 0 0 0 1)",
+                field="pose",
+            )
+        return matrix_to_quat(R), arr[:3, 3].copy()
     raise ValidationError("expected an MPG, a (q, t) pair or a 4x4 pose matrix")
 
 

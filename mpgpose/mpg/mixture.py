@@ -26,7 +26,10 @@ from ..linalg import logsumexp
 from .normalization import log_normalizer
 
 LOG_PI2 = float(np.log(np.pi**2))
-_UNIT_TOL = 1e-6
+# Tangent quaternions within this of unit norm are normalized; farther off, they are rejected
+# as a likely typo (tests/test_mixture_files.py rejects a norm off by 6.3e-5). Random unit
+# quaternions rounded to 4 decimals: norm off by 2.9e-5 rms, 8 % of them by more than 5e-5.
+_UNIT_TOL = 5e-5
 _SYM_TOL = 1e-9
 
 
@@ -49,6 +52,20 @@ class Box:
         return Box(np.maximum(self.lo, other.lo), np.minimum(self.hi, other.hi))
 
 
+def _as_rows(x, shape: tuple, field: str, K: int | None = None) -> np.ndarray:
+    """``x`` as a float array ``(K, *shape)``; :class:`ValidationError` naming ``field`` if it
+    is not numeric or its size does not fit (e.g. a 5-element mean)."""
+    try:
+        arr = np.asarray(x, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError(f"expected numbers, got {type(x).__name__}", field=field) from exc
+    size = int(np.prod(shape))
+    if (size and arr.size % size) or (K is not None and arr.size != K * size):
+        want = str((K, *shape)) if K is not None else "(K, " + ", ".join(map(str, shape)) + ")"
+        raise ValidationError(f"expected shape {want}, got {arr.shape}", field=field)
+    return arr.reshape((-1, *shape) if K is None else (K, *shape))
+
+
 def _validate_arrays(tangent, mean, cov, where: str = "components") -> None:
     """Raise :class:`ValidationError` naming the first offending field."""
     K = tangent.shape[0]
@@ -68,7 +85,7 @@ def _validate_arrays(tangent, mean, cov, where: str = "components") -> None:
             k = int(np.argmax(bad))
             raise ValidationError("contains NaN or infinity", field=f"{where}[{k}].{name}")
     norms = np.linalg.norm(tangent, axis=1)
-    bad = np.abs(norms - 1.0) > _UNIT_TOL
+    bad = ~(np.abs(norms - 1.0) <= _UNIT_TOL)
     if bad.any():
         k = int(np.argmax(bad))
         raise ValidationError(
@@ -89,6 +106,24 @@ def _validate_arrays(tangent, mean, cov, where: str = "components") -> None:
             f"covariance must be positive definite (smallest eigenvalue {eig_min[k]:.3g})",
             field=f"{where}[{k}].cov",
         )
+
+
+def _query_poses(q, t) -> tuple[np.ndarray, np.ndarray]:
+    """Query poses as ``q (n,4)``, ``t (n,3)``: finite, same ``n``, quaternions non-zero."""
+    q = _as_rows(q, (4,), "q")
+    t = _as_rows(t, (3,), "t")
+    if q.shape[0] != t.shape[0]:
+        raise ValidationError(f"{q.shape[0]} quaternions but {t.shape[0]} translations", field="t")
+    for name, arr in (("q", q), ("t", t)):
+        bad = ~np.isfinite(arr).all(axis=1)
+        if bad.any():
+            k = int(np.argmax(bad))
+            raise ValidationError("contains NaN or infinity", field=f"{name}[{k}]")
+    bad = ~(np.linalg.norm(q, axis=1) > 0)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ValidationError("zero quaternion is not a rotation", field=f"q[{k}]")
+    return q, t
 
 
 @dataclass
@@ -138,16 +173,30 @@ class MPG:
         meta: dict | None = None,
         validate: bool = True,
     ) -> MPG:
-        """Build from unnormalized log weights (normalized here, uniform included)."""
-        tangent = np.asarray(tangent, dtype=float).reshape(-1, 4)
+        """Build from unnormalized log weights (normalized here, uniform included).
+
+        Tangent quaternions within 5e-5 of unit norm are normalized; shapes, finiteness,
+        symmetry and positive definiteness are checked (``validate``), each error naming its
+        field.
+        """
+        tangent = _as_rows(tangent, (4,), "components.tangent_wxyz")
         K = tangent.shape[0]
-        mean = np.asarray(mean, dtype=float).reshape(K, 6)
-        cov = np.asarray(cov, dtype=float).reshape(K, 6, 6)
-        log_weight = np.asarray(log_weight, dtype=float).reshape(K)
+        mean = _as_rows(mean, (6,), "components.mean", K)
+        cov = _as_rows(cov, (6, 6), "components.cov", K)
+        log_weight = _as_rows(log_weight, (), "components.weight", K)
         if validate:
             _validate_arrays(tangent, mean, cov)
+            tangent = tangent / np.linalg.norm(tangent, axis=1, keepdims=True)
         if box is not None and not isinstance(box, Box):
-            box = Box(np.asarray(box[0], dtype=float), np.asarray(box[1], dtype=float))
+            lo = _as_rows(box[0], (), "uniform.box_min", 3)
+            box = Box(lo, _as_rows(box[1], (), "uniform.box_max", 3))
+        if box is not None and validate:
+            for name, v in (("box_min", box.lo), ("box_max", box.hi)):
+                if v.shape != (3,) or not np.all(np.isfinite(v)):
+                    raise ValidationError(
+                        f"expected 3 finite numbers (metres), got {v.tolist()}",
+                        field=f"uniform.{name}",
+                    )
         total = logsumexp(np.append(log_weight, uniform_log_weight))
         if not np.isfinite(total):
             raise ValidationError("mixture has no positive weight", field="weight")
@@ -249,8 +298,7 @@ class MPG:
     # ------------------------------------------------------------------ density
     def component_log_pdf(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
         """``log pg_k(q_n, t_n)`` for every query and component: ``(n,4),(n,3) -> (n,K)``."""
-        q = np.asarray(q, dtype=float).reshape(-1, 4)
-        t = np.asarray(t, dtype=float).reshape(-1, 3)
+        q, t = _query_poses(q, t)
         n, K = q.shape[0], len(self)
         out = np.empty((n, K))
         if K == 0 or n == 0:
@@ -279,9 +327,11 @@ class MPG:
         return out
 
     def log_pdf(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """Log density w.r.t. ``dS dt`` at poses ``q (n,4)`` (wxyz), ``t (n,3)`` -> ``(n,)``."""
-        q = np.asarray(q, dtype=float).reshape(-1, 4)
-        t = np.asarray(t, dtype=float).reshape(-1, 3)
+        """Log density w.r.t. ``dS dt`` at poses ``q (n,4)`` (wxyz), ``t (n,3)`` -> ``(n,)``.
+
+        Raises :class:`ValidationError` for NaN / infinite / zero quaternions or translations.
+        """
+        q, t = _query_poses(q, t)
         terms = self.component_log_pdf(q, t) + self.log_weight[None]
         if self.uniform_log_weight > -np.inf:
             inside = self.box.contains(t)

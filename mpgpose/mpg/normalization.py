@@ -28,6 +28,7 @@ import os
 import numpy as np
 from scipy import integrate
 
+from ..errors import ValidationError
 from ..linalg import cross, logsumexp
 
 _ACTIVE: tuple[np.ndarray, np.ndarray] | None = None
@@ -123,12 +124,43 @@ def normalizer(
         Rotation blocks of the covariances (a parameter, not the covariance of ``x``).
     coefficients
         ``(a, b)`` of an exponential sum; default: the active set (:func:`set_coefficients`).
+
+    Raises
+    ------
+    ValidationError
+        If the shapes do not fit or a mean / covariance is not finite, symmetric or positive
+        definite (the internal :func:`log_normalizer` is not checked: it is on the hot path).
     """
-    mean_r = np.asarray(mean_r, dtype=float)
+    try:
+        mean_r = np.asarray(mean_r, dtype=float)
+        cov_rr = np.asarray(cov_rr, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValidationError("expected numbers", field="mean_r / cov_rr") from exc
     single = mean_r.ndim == 1
-    z = np.exp(
-        log_normalizer(np.atleast_2d(mean_r), np.asarray(cov_rr).reshape(-1, 3, 3), coefficients)
-    )
+    if mean_r.size % 3 or cov_rr.size != 3 * mean_r.size:
+        raise ValidationError(
+            f"expected mean_r (K,3) and cov_rr (K,3,3), got {mean_r.shape} and {cov_rr.shape}",
+            field="cov_rr",
+        )
+    mean_r, cov_rr = mean_r.reshape(-1, 3), cov_rr.reshape(-1, 3, 3)
+    for name, arr in (("mean_r", mean_r), ("cov_rr", cov_rr)):
+        bad = ~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1)
+        if bad.any():
+            raise ValidationError("contains NaN or infinity", field=f"{name}[{np.argmax(bad)}]")
+    scale = np.maximum(np.abs(cov_rr).reshape(len(cov_rr), -1).max(axis=1, initial=0.0), 1e-300)
+    asym = np.abs(cov_rr - np.swapaxes(cov_rr, 1, 2)).reshape(len(cov_rr), -1).max(axis=1)
+    bad = asym > 1e-9 * scale
+    if bad.any():
+        raise ValidationError("covariance must be symmetric", field=f"cov_rr[{np.argmax(bad)}]")
+    eig = np.linalg.eigvalsh(cov_rr)[:, 0] if len(cov_rr) else np.zeros(0)
+    bad = ~(eig > 1e-14 * scale)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise ValidationError(
+            f"covariance must be positive definite (smallest eigenvalue {eig[k]:.3g})",
+            field=f"cov_rr[{k}]",
+        )
+    z = np.exp(log_normalizer(mean_r, cov_rr, coefficients))
     return z[0] if single else z
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import ValidationError
 from ..geometry import from_chart
 
 
@@ -78,6 +79,9 @@ def sample_mpg(m, n: int, rng: np.random.Generator):
     """
     if not isinstance(rng, np.random.Generator):
         raise TypeError("rng must be a numpy.random.Generator")
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
+        raise ValidationError(f"number of samples must be an integer >= 0, got {n!r}", field="n")
+    n = int(n)
     probs = np.append(m.weights, m.uniform_weight)
     probs = probs / probs.sum()
     counts = rng.multinomial(n, probs)
