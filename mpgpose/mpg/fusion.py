@@ -40,6 +40,9 @@ from .truncation import truncate_to_box
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 DEFAULT_GATE = 25.0
+# Largest Newton decrement² (gᵀH⁻¹g, nats ×2) at which the Laplace step is taken (see fuse_pairs).
+LAPLACE_MAX_DECREMENT = 0.1
+LAPLACE_NEWTON_STEPS = 4
 
 
 def _into_chart(r, tS, mS, SS):
@@ -131,10 +134,14 @@ def _laplace_at(r, tA, mA, SA, tB, mB, SB):
     P = la.cho_solve(L, np.broadcast_to(np.eye(6), H.shape))
     P = 0.5 * (P + np.swapaxes(P, 1, 2))
     log_det_h = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+    # Newton decrement² of the rotation (t enters exactly quadratically and is solved for):
+    # the step's Mahalanobis length under the profile Hessian (P_rr)⁻¹; 0 at the mode.
+    step = m[:, :3]
+    decrement = np.einsum("pi,pi->p", step, la.cho_solve(la.cholesky(P[:, :3, :3]), step))
     log_mass = (
         -(fa + fb) - 0.5 * np.sum(g * m, axis=1) - 3.0 * _LOG_2PI - 0.5 * (log_det_h + lda + ldb)
     )
-    return m, P, log_mass
+    return m, P, log_mass, decrement
 
 
 def start_rotation(tA, mA, SA, tB, mB, SB, long_way: bool = False) -> np.ndarray:
@@ -229,8 +236,17 @@ def fuse_pairs(
         # Gauss–Newton ignores the curvature of the chart changes weighted by the residuals
         # (each side's mean is some sd away from the mode); a Laplace step at the mode adds it.
         rl = from_chart(ri, mi[:, :3])
-        ml, Pl, lml = _laplace_at(rl, tAi, mAi, SAi, tBi, mBi, SBi)
+        for _ in range(LAPLACE_NEWTON_STEPS):  # Newton with the exact Hessian, to the mode
+            ml, Pl, lml, dec = _laplace_at(rl, tAi, mAi, SAi, tBi, mBi, SBi)
+            if not np.any(dec > LAPLACE_MAX_DECREMENT):
+                break
+            rl = np.where(np.isfinite(ml[:, :3]).all(axis=1, keepdims=True),
+                          from_chart(rl, ml[:, :3]), rl)  # fmt: skip
         use = np.isfinite(lml) & np.isfinite(ml).all(axis=1) & np.isfinite(Pl).all(axis=(1, 2))
+        # The step is a local correction, valid only at the mode: where Gauss–Newton has not
+        # reached it (pairs many sd apart, e.g. a wrong match against the truth), the quadratic
+        # extrapolation ½ gᵀH⁻¹g can add thousands of nats to a pair that has none.
+        use &= dec <= LAPLACE_MAX_DECREMENT
         ri[use], mi[use], Pi[use], lmi[use] = rl[use], ml[use], Pl[use], lml[use]
         lzi = log_normalizer(mi[:, :3], Pi[:, :3, :3])
         lmi = lmi + lzi
