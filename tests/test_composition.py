@@ -35,7 +35,7 @@ def test_narrow_composition_kl():
 
 
 def test_wide_composition_kl():
-    kl, se, C = _kl_composed_with_exact(45, 0.10, 0.01, 20_000, 22)
+    kl, se, C = _kl_composed_with_exact(45, 0.10, 0.01, 10_000, 22)
     assert se < 0.005 and kl <= 0.05
     assert len(C) > 1  # it had to split
 

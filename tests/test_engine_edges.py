@@ -194,3 +194,103 @@ def test_hand_typed_quaternions_are_normalized():
     assert np.allclose(A.tangent[0], q / np.linalg.norm(q))
     with pytest.raises(mp.errors.InputError):
         mp.PG([1.1, 0, 0, 0], np.zeros(6), pg_cov(5, 0.01))  # not near a unit quaternion
+
+
+# -------------------------------------------------------------- 5. inverse with a uniform part
+def test_inverse_twice_gives_back_a_half_uniform_mixture():
+    """KL(m || inverse(inverse(m))) at 50 % uniform weight, by Monte Carlo over m with the
+    reference densities (scipy) for m; the box is the same after 4 inversions."""
+    rng = np.random.default_rng(51)
+    comps = [(yaw(20), np.r_[0, 0, 0, 0.1, 0.0, 0.5]), (yaw(-60), np.r_[0, 0, 0, -0.2, 0.1, 0.4])]
+    cov = pg_cov(3, 0.01)
+    box = ([-1.0, -1.0, 0.2], [1.0, 1.0, 2.0])
+    m = mp.MPG.from_weights(
+        np.stack([c[0] for c in comps]), np.stack([c[1] for c in comps]),
+        np.array([cov, cov]), [0.25, 0.25], uniform_weight=0.5, box=box,
+    )  # fmt: skip
+    m2 = m.inverse().inverse()
+    q, t, _ = m.sample(20_000, rng)
+    V = np.prod(np.subtract(box[1], box[0]))
+    terms = [np.log(0.25) + ref_pg_logpdf(q, t, p, mu, cov) for p, mu in comps]
+    inside = np.all((t >= box[0]) & (t <= box[1]), axis=1)
+    terms.append(np.where(inside, np.log(0.5) - np.log(np.pi**2 * V), -np.inf))
+    log_m = np.logaddexp.reduce(np.stack(terms), axis=0)
+    kl = float(np.mean(log_m - m2.log_pdf(q, t)))
+    assert kl <= 0.02
+    boxes = [m.box]
+    for _ in range(4):
+        boxes.append(m.inverse().box if len(boxes) % 2 else m2.box)
+    vols = [b.volume for b in boxes]
+    assert np.allclose(vols, vols[0], rtol=1e-12)
+    assert np.allclose(m2.box.lo, box[0]) and np.allclose(m2.box.hi, box[1])
+
+
+# -------------------------------------------------------------- 3. composition with a lever arm
+def _compose_kl(rot_deg, lever_m, seed, n=20_000):
+    """KL(exact || X ∘ (q_Y, t_Y)) with Y exact: the composed sample's exact log density is the
+    reference log density of the X sample it came from (invariant measure, unit Jacobian)."""
+    from engine_reference import rot, wxyz
+
+    from mpgpose.geometry import compose_qt
+
+    rng = np.random.default_rng(seed)
+    pX, mX, SX = (
+        wxyz(rot(rng.standard_normal(4))),
+        np.r_[0, 0, 0, 0.1, 0.2, 0.8],
+        pg_cov(rot_deg, 0.01),
+    )
+    qY, tY = wxyz(rot(rng.standard_normal(4))), lever_m * np.array([0.6, 0.0, 0.8])
+    C = mp.compose(mp.PG(pX, mX, SX), (qY, tY))
+    qx, tx = ref_sample_pg(pX, mX, SX, n, rng)
+    qc, tc = compose_qt(qx, tx, qY, tY)
+    d = ref_pg_logpdf(qx, tx, pX, mX, SX) - C.log_pdf(qc, tc)
+    return d.mean(), d.std() / np.sqrt(n), C
+
+
+@pytest.mark.parametrize("rot_deg, lever_m", [(4, 0.5), (5, 0.5), (10, 0.5), (10, 1.0)])
+def test_composition_with_a_lever_arm(rot_deg, lever_m):
+    kl, se, C = _compose_kl(rot_deg, lever_m, 61)
+    assert se < 0.005 and kl <= 0.02
+    assert abs(np.exp(C.log_weight).sum() - 1.0) <= 1e-12
+
+
+def test_inverse_with_a_lever_arm():
+    from engine_reference import rot, wxyz
+
+    from mpgpose.geometry import inverse_qt
+
+    rng = np.random.default_rng(62)
+    pX, mX, SX = wxyz(rot(rng.standard_normal(4))), np.r_[0, 0, 0, 0.6, 0.0, 0.8], pg_cov(5, 0.01)
+    inv = mp.PG(pX, mX, SX).inverse()
+    qx, tx = ref_sample_pg(pX, mX, SX, 20_000, rng)
+    qi, ti = inverse_qt(qx, tx)
+    d = ref_pg_logpdf(qx, tx, pX, mX, SX) - inv.log_pdf(qi, ti)
+    assert d.std() / np.sqrt(len(d)) < 0.005 and d.mean() <= 0.02
+
+
+@pytest.mark.parametrize("sigma", [0.1, 0.2, 0.5])  # 0.1 and 0.2 hit the 15-per-axis cap
+def test_split_pieces_keep_weight_and_moments(sigma):
+    """The pieces of a split carry exactly the parent's weight and, as a mixture, its mean and
+    covariance (moments computed here from the pieces, not taken from the splitter)."""
+    from mpgpose.mpg.splitting import split_components
+
+    rng = np.random.default_rng(63)
+    A = rng.standard_normal((6, 6))
+    cov = (A @ A.T / 6 + 0.1 * np.eye(6)) * 0.01
+    mean = np.r_[0.01, -0.02, 0.03, 0.1, 0.2, 0.8]
+    m, c, lw, parent = split_components(
+        mean[None], cov[None], np.log([0.3]), np.full((1, 3), sigma)
+    )
+    assert len(m) > 1 and np.all(parent == 0)
+    w = np.exp(lw)
+    assert abs(w.sum() - 0.3) <= 1e-12
+    # Moments of the Gaussian mixture (the Haar-weighted Z_j reweighting is a separate factor:
+    # compare the plain Gaussian parts with weights α_j = w_j Z / Z_j).
+    # (Z by the closed form, checked against quadrature in test_normalizer.py)
+    alpha = w / mp.normalizer(m[:, :3], c[:, :3, :3])
+    alpha /= alpha.sum()
+    mu = alpha @ m
+    dev = m - mu
+    mix_cov = np.einsum("k,kij->ij", alpha, c) + np.einsum("k,ki,kj->ij", alpha, dev, dev)
+    assert np.allclose(mu, mean, atol=1e-9)
+    assert np.allclose(mix_cov, cov, rtol=1e-6, atol=1e-12)

@@ -33,9 +33,12 @@ from ..geometry import (
     rotate,
 )
 from .mixture import MPG, Box
-from .splitting import lever_split_factors, split_components
+from .splitting import MAX_PIECES_PER_AXIS, lever_split_factors, split_components
 
-DEFAULT_SPLIT_TOLERANCE = 0.2
+# Ratio of the lever's curvature displacement to the translation sd above which components are
+# split. KL(exact || composed) grows about as 3 ρ² unsplit (ρ 0.19: 0.10; 0.12: 0.044); at 0.05
+# it is at most 0.018 for rotation sd <= 10° and levers <= 1 m (tests/test_engine_edges.py).
+DEFAULT_SPLIT_TOLERANCE = 0.05
 
 
 def _as_exact_pose(x) -> tuple[np.ndarray, np.ndarray] | None:
@@ -83,7 +86,8 @@ def _split_wide(
     sig = lever_split_factors(m_cov, lever, trans_sd, tolerance)
     # Keep the total within a budget: relax the tolerance until the pieces fit.
     for _ in range(20):
-        per_axis = np.where(sig < 1.0, np.minimum(2 * np.ceil(2.5 / sig) + 1, 15), 1)
+        per_axis = np.minimum(2 * np.ceil(2.5 / sig) + 1, MAX_PIECES_PER_AXIS)
+        per_axis = np.where(sig < 1.0, per_axis, 1)
         if np.sum(np.prod(per_axis, axis=1)) <= max_pieces:
             break
         tolerance *= 2.0
@@ -282,7 +286,9 @@ def inverse(m: MPG, *, split_tolerance: float = DEFAULT_SPLIT_TOLERANCE) -> MPG:
 
     In the chart at ``p*`` the rotation is exact, ``x' = −R(p) a``; the translation
     ``t' = −R(a)ᵀ R(p)ᵀ t`` is linearized, after splitting components whose rotation spread swings
-    their own translation (the lever) too far.
+    their own translation (the lever) too far. The uniform part keeps its weight; its box
+    ``[lo, hi]`` becomes ``[−hi, −lo]`` (a documented rule, not the exact inverse: see the
+    comment in the code and docs/reasoning.md), so ``inverse`` is an involution on it.
     """
     if len(m) == 0:
         return m.copy()
@@ -310,8 +316,13 @@ def inverse(m: MPG, *, split_tolerance: float = DEFAULT_SPLIT_TOLERANCE) -> MPG:
     mean = f_mean
     box = None
     if m.uniform_log_weight > -np.inf:
-        reach = np.max(np.linalg.norm(np.stack([m.box.lo, m.box.hi]), axis=1))
-        box = Box(-np.full(3, reach), np.full(3, reach))
+        # Rule for the uniform part: its box maps to the point reflection −box. The exact inverse
+        # of "rotation uniform, t uniform in B" has t' = −R(q)ᵀ t spread over the union of
+        # rotated boxes (a ball of radius max|t|), which no box represents; −B is exact
+        # for the rotations near the identity, keeps the volume (the uniform's density) and is an
+        # involution, so inverse(inverse(m)) gives back the box (a covering cube grew by √3 per
+        # inversion: volume 0.08 -> 8.98 -> 46.7 -> 1260 after 4).
+        box = Box(-m.box.hi.copy(), -m.box.lo.copy())
     return MPG.from_log_weights(
         pc, mean, 0.5 * (cov + np.swapaxes(cov, 1, 2)), lw, m.uniform_log_weight, box,
         dict(m.meta), validate=False,

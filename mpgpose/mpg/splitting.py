@@ -7,7 +7,8 @@ narrower ones: along an eigen-axis ``e`` of ``Σ_rr`` (variance ``λ``) the join
 ``z`` with covariance ``Σ − v vᵀ``. Splitting ``z`` into ``Σ_j α_j N(m_j, σ²)`` (a Gauss grid of
 spacing ``σ`` on ``N(0, 1 − σ²)``, rescaled so the variance is exactly 1) gives pieces with means
 ``μ + Σ_axes v m_j`` and covariance ``Σ − Σ_axes (1 − σ²) v vᵀ``. The pieces' weights carry their
-own normalizers: ``w_j = w α_j Z_j / Z`` (the Haar factor ``(1+|x|²)⁻²`` is shared).
+own normalizers: ``w_j ∝ w α_j Z_j / Z`` (the Haar factor ``(1+|x|²)⁻²`` is shared), rescaled so
+that each parent's pieces carry exactly its weight.
 """
 
 from __future__ import annotations
@@ -16,15 +17,22 @@ import itertools
 
 import numpy as np
 
+from ..linalg import logsumexp
 from .normalization import log_normalizer
 
-MAX_PIECES_PER_AXIS = 15
+# Pieces per split axis at most: 15 left a 40° rotation sd with a 0.23 m lever at KL 0.19
+# (tests/test_composition.py::test_inverse_kl), 21 gives 0.04 (9261 pieces).
+MAX_PIECES_PER_AXIS = 21
 
 
-def split_grid(sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """1-D split of ``N(0,1)``: means ``m (M,)`` and weights ``α (M,)`` for piece std ``sigma``."""
+def split_grid(sigma: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """1-D split of ``N(0,1)``: means ``m (M,)``, weights ``α (M,)`` and the piece std used.
+
+    The piece std is ``sigma`` unless the piece cap forces wider pieces; callers must shrink
+    the covariance with the returned std (not the requested one), or the pieces leave gaps.
+    """
     if sigma >= 1.0:
-        return np.zeros(1), np.ones(1)
+        return np.zeros(1), np.ones(1), 1.0
     half_max = (MAX_PIECES_PER_AXIS - 1) // 2
     # A grid of spacing sigma must reach 2.5 standard deviations of the means' spread; with the
     # piece cap reached, widen the pieces instead of leaving gaps between them.
@@ -33,13 +41,13 @@ def split_grid(sigma: float) -> tuple[np.ndarray, np.ndarray]:
     s_means = np.sqrt(1.0 - sigma**2)
     half = min(int(np.ceil(2.5 * s_means / sigma)), half_max)
     if half == 0:
-        return np.zeros(1), np.ones(1)
+        return np.zeros(1), np.ones(1), 1.0
     m = sigma * np.arange(-half, half + 1)
     alpha = np.exp(-0.5 * m**2 / s_means**2)
     alpha /= alpha.sum()
     var = alpha @ m**2
     m = m * s_means / np.sqrt(var)  # exact total variance 1
-    return m, alpha
+    return m, alpha, float(sigma)
 
 
 def pieces_for_ratio(rho: np.ndarray, tolerance: float) -> np.ndarray:
@@ -86,7 +94,7 @@ def split_components(
         combos = list(itertools.product(*[range(len(g[0])) for g in per_axis]))
         zmat = np.array([[per_axis[a][0][c[a]] for a in range(3)] for c in combos])  # (M,3)
         la = np.array([sum(np.log(per_axis[a][1][c[a]]) for a in range(3)) for c in combos])
-        sig = np.array(key)
+        sig = np.array([g[2] for g in per_axis])  # the std each grid really used
         # v_a = Σ[:, :3] e_a / sqrt(λ_a) for the group's components: (G,3 axes,6)
         E = U[idx]  # (G,3,3) columns = axes
         V = np.einsum("gij,gja->gai", cov[idx][:, :, :3], E) / np.sqrt(lam[idx])[:, :, None]
@@ -97,7 +105,10 @@ def split_components(
         c_rep = np.repeat(c_new[:, None], M, axis=1).reshape(G * M, 6, 6)
         m_rep = m_new.reshape(G * M, 6)
         lz = log_normalizer(m_rep[:, :3], c_rep[:, :3, :3]).reshape(G, M)
-        lw = log_weight[idx][:, None] + la[None, :] + lz - log_z_parent[idx][:, None]
+        lw = la[None, :] + lz - log_z_parent[idx][:, None]
+        # Σ_j α_j Z_j / Z is 1 only up to the grid's approximation of N(0, 1) (~1e-3): each
+        # parent's pieces are rescaled to carry exactly its weight.
+        lw = log_weight[idx][:, None] + lw - logsumexp(lw, axis=1)[:, None]
         out_m.append(m_rep)
         out_c.append(0.5 * (c_rep + np.swapaxes(c_rep, 1, 2)))
         out_lw.append(lw.reshape(-1))
