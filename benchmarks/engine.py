@@ -195,6 +195,44 @@ def bench_fusion_distance(rng):
     return out
 
 
+def bench_lever_and_inverse(rng):
+    """Issue 12 items 3 and 5. KL(exact || X ∘ (q_Y, t_Y)) for a PG X and an exact lever t_Y
+    (the composed sample's exact density is X's at the sample it came from), the pieces made
+    and the time; KL(m || inverse(inverse(m))) at 50 % uniform weight and the box volume over
+    four inversions. Before: KL 0.104 at 5° / 0.5 m (not split), KL 2.22 and volumes
+    7.2 -> 117.6 -> 610.9 -> 3174.5 -> 16495 (a covering cube per inversion)."""
+    out = {}
+    qY = canonical(np.array([0.3, -0.5, 0.2, 0.78]))
+    for rot_deg, lever in ((5, 0.5), (10, 1.0)):
+        X = mp.PG(_yaw(30), np.r_[0, 0, 0, 0.1, 0.2, 0.8], _pg_cov(rot_deg, 0.01))
+        tY = lever * np.array([0.6, 0.0, 0.8])
+        t0 = time.perf_counter()
+        C = mp.compose(X, (qY, tY))
+        out[f"compose_{rot_deg}deg_{lever}m_ms"] = 1e3 * (time.perf_counter() - t0)
+        qx, tx, _ = X.sample(20_000, rng)
+        qc, tc = mp.geometry.compose_qt(qx, tx, qY, tY)
+        out[f"compose_{rot_deg}deg_{lever}m_kl"] = float(
+            np.mean(X.log_pdf(qx, tx) - C.log_pdf(qc, tc))
+        )
+        out[f"compose_{rot_deg}deg_{lever}m_pieces"] = len(C)
+    cov = _pg_cov(3, 0.01)
+    m = mp.MPG.from_weights(
+        np.stack([_yaw(20), _yaw(-60)]),
+        np.array([[0, 0, 0, 0.1, 0, 0.5], [0, 0, 0, -0.2, 0.1, 0.4]]),
+        np.array([cov, cov]), [0.25, 0.25], uniform_weight=0.5, box=([-1, -1, 0.2], [1, 1, 2.0]),
+    )  # fmt: skip
+    q, t, _ = m.sample(20_000, rng)
+    out["inverse_twice_kl_50pct_uniform"] = float(
+        np.mean(m.log_pdf(q, t) - m.inverse().inverse().log_pdf(q, t))
+    )
+    x, vols = m, []
+    for _ in range(4):
+        x = x.inverse()
+        vols.append(x.box.volume)
+    out["box_volume_after_4_inversions"] = vols[-1]
+    return out
+
+
 def main() -> None:
     rng = np.random.default_rng(2026)
     print(f"# mpgpose engine benchmark — {platform.processor() or platform.machine()}, "
@@ -203,7 +241,8 @@ def main() -> None:
     res = {"normalizer": bench_normalizer(rng), "fusion": bench_fusion(rng),
            "composition": bench_composition(rng),
            "uniform_x_pg": bench_uniform_product(rng),
-           "fusion_distance": bench_fusion_distance(rng)}  # fmt: skip
+           "fusion_distance": bench_fusion_distance(rng),
+           "lever_and_inverse": bench_lever_and_inverse(rng)}  # fmt: skip
     for group, vals in res.items():
         print(f"\n[{group}]")
         for k, v in vals.items():
