@@ -56,3 +56,13 @@ def test_coefficient_sets_are_selectable(name):
     mu, cov = np.array([0.1, 0, 0]), np.eye(3) * 0.04
     z = mp.normalizer(mu, cov, coefficients=(fit.a, fit.b))
     assert abs(z - ref_z(mu, cov)) <= fit.sup_error * (1 + 1e-9)
+
+
+def test_closed_form_far_out_in_width():
+    """Gibbs sd 30 .. 1000 (the default rule alone: -4.3e-6 at 30, -2.9e-3 at 1000)."""
+    rng = np.random.default_rng(10)
+    for s in (30.0, 100.0, 1000.0):
+        A = rng.standard_normal((3, 3))
+        cov = s * s * (A @ A.T / 3 + 0.05 * np.eye(3))
+        mu = rng.standard_normal(3) * s
+        assert abs(mp.normalizer(mu, cov) / ref_z(mu, cov) - 1) <= 1e-6

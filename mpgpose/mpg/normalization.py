@@ -26,13 +26,11 @@ from __future__ import annotations
 import os
 
 import numpy as np
-from scipy import integrate
 
 from ..errors import ValidationError
 from ..linalg import cross, logsumexp
 
 _ACTIVE: tuple[np.ndarray, np.ndarray] | None = None
-_ACTIVE_NAME: str | None = None
 
 
 def set_coefficients(name_or_path: str = "default") -> None:
@@ -44,12 +42,11 @@ def set_coefficients(name_or_path: str = "default") -> None:
         A set name under ``mpgpose/mpg/coefficients/`` (``default``, ``minimax2``, ``minimax4``,
         ``minimax6``, ...) or a path to a YAML file written by ``mpgpose fit-approx``.
     """
-    global _ACTIVE, _ACTIVE_NAME
+    global _ACTIVE
     from .expfit import load_coefficients
 
     fit = load_coefficients(name_or_path)
     _ACTIVE = (np.asarray(fit.a, dtype=float), np.asarray(fit.b, dtype=float))
-    _ACTIVE_NAME = name_or_path
 
 
 def active_coefficients() -> tuple[np.ndarray, np.ndarray]:
@@ -58,13 +55,6 @@ def active_coefficients() -> tuple[np.ndarray, np.ndarray]:
         set_coefficients(os.environ.get("MPGPOSE_NORMALIZER", "default"))
     assert _ACTIVE is not None
     return _ACTIVE
-
-
-def active_coefficients_name() -> str:
-    """Name or path of the coefficient set in use."""
-    active_coefficients()
-    assert _ACTIVE_NAME is not None
-    return _ACTIVE_NAME
 
 
 def log_normalizer_terms(
@@ -104,11 +94,60 @@ def log_normalizer_terms(
     return (np.log(a) - 1.5 * np.log(2.0 * b)) - 0.5 * (np.log(det_m) + quad)
 
 
+# Wide components (tr Σ_rr above this) reach |x| where the rule's smallest b no longer resolves
+# (1+r²)⁻² (the default rule ends at b = 1.7e-5: Z off by -4.3e-6 at Gibbs σ 30, -1.2e-4 at
+# 100, -2.9e-3 at 1000); they get the rule's continuation down to b = 1e-12 as well.
+_WIDE_TRACE = 3.0
+_TAIL_B_MIN = 1e-12
+_TAILS: dict = {}
+
+
+def _tail_terms(coefficients: tuple) -> tuple | None:
+    """Continuation below its smallest ``b`` of a trapezoid rule in ``log b``, else ``None``.
+
+    ``(1+r²)⁻² = ∫ s² e^(−s) e^(−s r²) d(log s)``: a trapezoid rule of step ``h`` has
+    ``a_i = h b_i² e^(−b_i)``, and its terms below ``b_min`` are the same formula on the same
+    grid (the terms are disjoint, so adding them to the sum is exact). Fitted (minimax) sets
+    are not such rules and get no continuation.
+    """
+    a, b = (np.asarray(c, dtype=float) for c in coefficients)
+    key = (a.tobytes(), b.tobytes())
+    if key not in _TAILS:
+        o = np.argsort(b)
+        a, b = a[o], b[o]
+        tail = None
+        if b.size > 2:
+            h = np.log(b[1] / b[0])
+            rule = np.allclose(np.diff(np.log(b)), h, rtol=1e-9) and np.allclose(
+                a, h * b**2 * np.exp(-b), rtol=1e-6
+            )
+            if rule and b[0] > _TAIL_B_MIN:
+                n = int(np.ceil(np.log(b[0] / _TAIL_B_MIN) / h))
+                bt = b[0] * np.exp(-h * np.arange(n, 0, -1))
+                tail = (h * bt**2 * np.exp(-bt), bt)
+        _TAILS[key] = tail
+    return _TAILS[key]
+
+
 def log_normalizer(
     mean_r: np.ndarray, cov_rr: np.ndarray, coefficients: tuple | None = None
 ) -> np.ndarray:
-    """``log Z`` for a batch of rotation means ``(K,3)`` and covariances ``(K,3,3)`` -> ``(K,)``."""
-    return logsumexp(log_normalizer_terms(mean_r, cov_rr, coefficients), axis=-1)
+    """``log Z`` for a batch of rotation means ``(K,3)`` and covariances ``(K,3,3)`` -> ``(K,)``.
+
+    Components wider than ``tr Σ_rr = 3`` also get the rule's continuation to small ``b``
+    (:func:`_tail_terms`): Z within 1e-8 relative up to Gibbs σ 1e4 with the default rule.
+    """
+    co = active_coefficients() if coefficients is None else coefficients
+    out = logsumexp(log_normalizer_terms(mean_r, cov_rr, co), axis=-1)
+    cov_rr = np.asarray(cov_rr, dtype=float)
+    wide = np.trace(cov_rr, axis1=-2, axis2=-1) > _WIDE_TRACE
+    if np.any(wide):
+        tail = _tail_terms(co)
+        if tail is not None:
+            mean_r = np.asarray(mean_r, dtype=float)
+            extra = logsumexp(log_normalizer_terms(mean_r[wide], cov_rr[wide], tail), axis=-1)
+            out[wide] = np.logaddexp(out[wide], extra)
+    return out
 
 
 def normalizer(
@@ -170,6 +209,9 @@ def normalizer_quadrature(mean_r: np.ndarray, cov_rr: np.ndarray) -> float:
     Uses ``Z = ∫₀^∞ s e^(−s) E[e^(−s|x|²)] ds`` with the Gaussian Laplace transform
     ``E[e^(−s|x|²)] = det(I + 2sΣ)^(−1/2) exp(−s μᵀ (I + 2sΣ)⁻¹ μ)``.
     """
+    # scipy.integrate costs ~0.2 s to import; only this reference needs it, not `import mpgpose`.
+    from scipy import integrate
+
     mean_r = np.asarray(mean_r, dtype=float).reshape(3)
     lam, U = np.linalg.eigh(np.asarray(cov_rr, dtype=float).reshape(3, 3))
     nu2 = (U.T @ mean_r) ** 2
