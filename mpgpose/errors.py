@@ -37,8 +37,9 @@ class InputError(MpgposeError, ValueError):
         return ": ".join([*parts, self.message])
 
     def with_file(self, file: str) -> InputError:
-        """Return a copy that also names ``file`` (used by loaders that validate in memory)."""
-        return InputError(self.message, file=str(file), field=self.field)
+        """Return a copy of the same class that also names ``file`` (used by loaders that
+        validate in memory): a :class:`ValidationError` stays one."""
+        return type(self)(self.message, file=str(file), field=self.field)
 
 
 class OutputError(InputError):

@@ -24,7 +24,6 @@ import time
 
 import numpy as np
 
-from ..errors import InputError
 from ..geometry.chart import from_chart
 from ..geometry.surface import sample_surface
 from ..mpg.fusion import fuse
@@ -36,7 +35,7 @@ from ..sensors.depth_check import (
     nearest_depth,
 )
 from . import edge_source, oriented_source, point_source, sift_source
-from .config import EstimateConfig
+from .config import FEATURE_SOURCE_NAMES, EstimateConfig
 from .feature_set import FeatureSet, combine
 from .types import Frame, ObjectEstimate
 
@@ -47,6 +46,9 @@ __all__ = ["FEATURE_SOURCES", "EstimateConfig", "estimate_frame", "estimate_obje
 # features share more error than the frame-wide floor, shared_error()
 FEATURE_SOURCES = {"sift": sift_source, "oriented_points": oriented_source,
                    "edges": edge_source, "points": point_source}  # fmt: skip
+if set(FEATURE_SOURCES) != set(FEATURE_SOURCE_NAMES):  # the config validates against the names
+    raise ImportError(f"FEATURE_SOURCES {sorted(FEATURE_SOURCES)} and config.FEATURE_SOURCE_NAMES "
+                      f"{sorted(FEATURE_SOURCE_NAMES)} differ")  # fmt: skip
 
 
 def mixture_spread(m: MPG) -> tuple[int, float, float, float]:
@@ -265,12 +267,7 @@ def shared_error(cfg: EstimateConfig, sources: list[str]) -> tuple[float, float]
 
 
 def _sources(cfg: EstimateConfig) -> dict:
-    unknown = [n for n in cfg.features if n not in FEATURE_SOURCES]
-    if unknown:
-        raise InputError(
-            f"unknown feature source {unknown[0]!r}; expected one of {sorted(FEATURE_SOURCES)}",
-            field="features",
-        )
+    # the names were checked when cfg was made (config.FEATURE_SOURCE_NAMES)
     return {n: FEATURE_SOURCES[n] for n in cfg.features}
 
 

@@ -45,7 +45,17 @@ from ..io.bop import (
 from ..io.camera_file import read_camera_mapping
 from ..io.images import check_image_file
 from ..perception.stereo import StereoCalibration, StereoConfig
+from .config import FRAME_KEYS
 from .regions import Detection, regions_from_detections, regions_from_gt_info
+from .schema import (
+    check_fields,
+    check_keys,
+    check_mapping,
+    check_value,
+    read_mapping,
+    setting,
+    specs,
+)
 from .types import Frame
 
 MM = 1000.0
@@ -67,15 +77,11 @@ class DepthNoise:
         Quadratic growth (1/m). Default 0.0015.
     """
 
-    sigma0_m: float = 0.0005
-    k_per_m: float = 0.0015
+    sigma0_m: float = setting(0.0005, gt=0)
+    k_per_m: float = setting(0.0015, ge=0)
 
     def __post_init__(self) -> None:
-        if not (self.sigma0_m > 0) or not np.isfinite(self.sigma0_m):
-            raise InputError(f"must be > 0 (m), got {self.sigma0_m}", field="depth_noise.sigma0_m")
-        if not (self.k_per_m >= 0) or not np.isfinite(self.k_per_m):
-            raise InputError(f"must be >= 0 (1/m), got {self.k_per_m}",
-                             field="depth_noise.k_per_m")  # fmt: skip
+        check_fields(self, prefix="depth_noise.")  # mpgpose/pipeline/schema.py
 
     def sd(self, depth: np.ndarray) -> np.ndarray:
         """(H, W) standard deviation (m) of ``depth`` (m); NaN where ``depth`` is NaN."""
@@ -102,63 +108,47 @@ class FrameConfig:
 
     depth_noise: DepthNoise = field(default_factory=DepthNoise)
     stereo: StereoConfig = field(default_factory=StereoConfig)
-    rectify_alpha: float = 0.0
-    min_detection_score: float = 0.0
+    rectify_alpha: float = setting(0.0, ge=0, le=1)
+    min_detection_score: float = setting(0.0)
 
-    KEYS = ("depth_noise", "stereo", "rectify_alpha", "min_detection_score")
+    KEYS = FRAME_KEYS
+
+    def __post_init__(self) -> None:
+        check_fields(self)  # the scalar settings; the sections check themselves
 
     @classmethod
     def from_dict(cls, d: dict | None, file: str | None = None) -> FrameConfig:
         """Build from a mapping holding any of :attr:`KEYS` (other keys are ignored: they
-        belong to the estimator's configuration in the same file)."""
+        belong to the estimator's configuration in the same file, which checks them).
+
+        Every value is checked by :mod:`mpgpose.pipeline.schema` (types strictly; the stereo
+        matcher's ranges by :class:`~mpgpose.perception.stereo.StereoConfig`); an error is one
+        :class:`InputError` naming ``file``, the key, the value and what was expected.
+        """
         d = dict(d or {})
         try:
-            dn = d.get("depth_noise") or {}
-            st = d.get("stereo") or {}
-            if not isinstance(dn, dict):
-                raise InputError("expected a mapping", field="depth_noise")
-            if not isinstance(st, dict):
-                raise InputError("expected a mapping", field="stereo")
-            bad = set(dn) - {"sigma0_m", "k_per_m"}
-            if bad:
-                raise InputError("unknown key (allowed: sigma0_m, k_per_m)",
-                                 field=f"depth_noise.{sorted(bad)[0]}")  # fmt: skip
-            bad = set(st) - StereoConfig.field_names()
-            if bad:
-                raise InputError(f"unknown key (allowed: {sorted(StereoConfig.field_names())})",
-                                 field=f"stereo.{sorted(bad)[0]}")  # fmt: skip
+            dn = check_mapping(d.get("depth_noise"), "depth_noise")
+            st = check_mapping(d.get("stereo"), "stereo")
+            check_keys(dn, specs(DepthNoise), prefix="depth_noise.")
+            check_keys(st, specs(StereoConfig), prefix="stereo.")
+            typed = specs(StereoConfig)
+            st = {k: check_value(v, typed[k].typ, typed[k].rule, f"stereo.{k}")
+                  for k, v in st.items()}  # fmt: skip
             try:
                 stereo = StereoConfig(**st)
             except InputError as exc:
                 raise InputError(exc.message, field=f"stereo.{exc.field}") from None
-            return cls(
-                depth_noise=DepthNoise(**{k: float(v) for k, v in dn.items()}),
-                stereo=stereo,
-                rectify_alpha=float(d.get("rectify_alpha", 0.0)),
-                min_detection_score=float(d.get("min_detection_score", 0.0)),
-            )
+            scalars = {k: d[k] for k in ("rectify_alpha", "min_detection_score") if k in d}
+            return cls(depth_noise=DepthNoise(**dn), stereo=stereo, **scalars)
         except InputError as exc:
-            raise InputError(exc.message, file=file, field=exc.field) from None
-        except (TypeError, ValueError) as exc:
-            raise InputError(f"bad value: {exc}", file=file) from None
+            raise (exc if file is None else exc.with_file(file)) from None
 
     @classmethod
     def from_yaml(cls, path: str | Path | None) -> FrameConfig:
         """Read the frame keys of a YAML file (``configs/estimate.yaml``); None: defaults."""
         if path is None:
             return cls()
-        import yaml
-
-        path = Path(path)
-        if not path.is_file():
-            raise InputError("config file not found", file=str(path))
-        try:
-            data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-        except yaml.YAMLError as exc:
-            raise InputError(f"invalid YAML: {exc}".splitlines()[0], file=str(path)) from None
-        if not isinstance(data, dict):
-            raise InputError("expected a mapping at top level", file=str(path))
-        return cls.from_dict(data, file=str(path))
+        return cls.from_dict(read_mapping(path), file=str(path))
 
     def to_dict(self) -> dict:
         """Plain settings (for ``summary.json``)."""
