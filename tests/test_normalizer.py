@@ -66,3 +66,13 @@ def test_closed_form_far_out_in_width():
         cov = s * s * (A @ A.T / 3 + 0.05 * np.eye(3))
         mu = rng.standard_normal(3) * s
         assert abs(mp.normalizer(mu, cov) / ref_z(mu, cov) - 1) <= 1e-6
+
+
+@pytest.mark.parametrize("deg", [170.0, 178.0, 179.5])
+def test_closed_form_mean_far_from_tangent(deg):
+    """A 1° PG whose mean is ``deg`` from its tangent point (|μ| = tan(deg/2) up to 229)."""
+    r = np.tan(np.deg2rad(deg) / 2)
+    sd = np.deg2rad(1.0) / 2
+    mu = np.array([r, 0.0, 0.0])
+    cov = np.diag([((1 + r * r) * sd) ** 2, (r * sd) ** 2, (r * sd) ** 2])
+    assert abs(mp.normalizer(mu, cov) / ref_z(mu, cov) - 1) <= 1e-6

@@ -94,9 +94,10 @@ def log_normalizer_terms(
     return (np.log(a) - 1.5 * np.log(2.0 * b)) - 0.5 * (np.log(det_m) + quad)
 
 
-# Wide components (tr Σ_rr above this) reach |x| where the rule's smallest b no longer resolves
-# (1+r²)⁻² (the default rule ends at b = 1.7e-5: Z off by -4.3e-6 at Gibbs σ 30, -1.2e-4 at
-# 100, -2.9e-3 at 1000); they get the rule's continuation down to b = 1e-12 as well.
+# Wide or far-out components (tr Σ_rr + |μ_r|² above this) reach |x| where the rule's smallest
+# b no longer resolves (1+r²)⁻² (the default rule ends at b = 1.7e-5: Z off by -4.3e-6 at Gibbs
+# σ 30, -1.2e-4 at 100, -2.9e-3 at 1000, -1.5e-6 for a 1° PG 170° from its tangent point);
+# they get the rule's continuation down to b = 1e-12 as well.
 _WIDE_TRACE = 3.0
 _TAIL_B_MIN = 1e-12
 _TAILS: dict = {}
@@ -134,17 +135,19 @@ def log_normalizer(
 ) -> np.ndarray:
     """``log Z`` for a batch of rotation means ``(K,3)`` and covariances ``(K,3,3)`` -> ``(K,)``.
 
-    Components wider than ``tr Σ_rr = 3`` also get the rule's continuation to small ``b``
+    Components with ``tr Σ_rr + |μ_r|² > 3`` also get the rule's continuation to small ``b``
     (:func:`_tail_terms`): Z within 1e-8 relative up to Gibbs σ 1e4 with the default rule.
     """
     co = active_coefficients() if coefficients is None else coefficients
     out = logsumexp(log_normalizer_terms(mean_r, cov_rr, co), axis=-1)
     cov_rr = np.asarray(cov_rr, dtype=float)
-    wide = np.trace(cov_rr, axis1=-2, axis2=-1) > _WIDE_TRACE
+    mean_r = np.asarray(mean_r, dtype=float)
+    # E|x|² = tr Σ + |μ|²: wide, or far from the tangent point (a mean 170° away has |μ| = 11).
+    reach = np.trace(cov_rr, axis1=-2, axis2=-1) + np.sum(mean_r * mean_r, axis=-1)
+    wide = reach > _WIDE_TRACE
     if np.any(wide):
         tail = _tail_terms(co)
         if tail is not None:
-            mean_r = np.asarray(mean_r, dtype=float)
             extra = logsumexp(log_normalizer_terms(mean_r[wide], cov_rr[wide], tail), axis=-1)
             out[wide] = np.logaddexp(out[wide], extra)
     return out
