@@ -10,19 +10,19 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import typer
 
 from ..errors import InputError
-from ..io.bop import read_scene_camera
-from ..objects.mesh import TexturedMesh, load_mesh, read_image
-from ..objects.model import find_models, load_model
-from ..plots.figure import figure_format
-from ..plots.flags import plot_flags
-from ..plots.overlay import plot_overlay
-from ..plots.posesets import KINDS, load_pose_set
 from ._app import app
+
+if TYPE_CHECKING:
+    from ..objects.mesh import TexturedMesh
+
+# The object models (Open3D, OpenCV) and the figures (matplotlib) are imported in the command
+# itself: at module level they cost every `mpgpose` call, `--help` included, about 2 s.
 
 _PLOT_HELP = (
     "Draw pose samples as flags: the pole is the sample's z axis, the pennant points along its "
@@ -50,6 +50,9 @@ _PLOT_HELP = (
 
 def _load_object_mesh(path: Path, obj_id: int | None) -> TexturedMesh:
     """Mesh (metres) from a taught folder, a BOP models folder (+ obj_id) or a mesh file."""
+    from ..objects.mesh import load_mesh
+    from ..objects.model import find_models, load_model
+
     if path.is_dir() and (path / "features.json").is_file():
         return load_model(path).mesh
     srcs = find_models(path, [obj_id] if obj_id is not None else None)
@@ -87,6 +90,8 @@ def _camera_K(camera: Path | None, im_id: int | None, camera_k: str | None, fram
             "needs the intrinsics: --camera scene_camera.json or --camera-k fx,fy,cx,cy",
             field="--overlay",
         )
+    from ..io.bop import read_scene_camera
+
     cams = read_scene_camera(camera)
     if im_id is None:
         if len(cams) == 1:
@@ -167,6 +172,12 @@ def plot(
     elev: float = typer.Option(25.0, "--elev", help="3-D view elevation in degrees."),
     azim: float = typer.Option(-75.0, "--azim", help="3-D view azimuth in degrees."),
 ) -> None:
+    from ..objects.mesh import read_image
+    from ..plots.figure import figure_format
+    from ..plots.flags import plot_flags
+    from ..plots.overlay import plot_overlay
+    from ..plots.posesets import KINDS, load_pose_set
+
     figure_format(output)
     if output.is_dir():
         raise InputError("is a directory, expected an output file name", file=str(output))

@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import optimize
 
 from ..errors import InputError
 
@@ -302,6 +301,8 @@ def _refined_extrema(
     errors, and a bound of ``|g − f|`` beyond the scanned range. Only maxima with
     ``|e| ≥ rel_floor · max|e|`` are refined and returned.
     """
+    from scipy import optimize  # the offline fitter's alone: not paid by `mpgpose --help`
+
     t = _scan_grid(b)
     u = np.concatenate([[0.0], np.exp(t)])
     e = _g(a, b, u) - _f(u)
@@ -482,6 +483,8 @@ _LP_F = _f(_LP_U)
 
 def _lp_weights(b: np.ndarray) -> tuple[np.ndarray, float]:
     """Best weights ``a ≥ 0`` for fixed exponents: a linear Chebyshev problem, solved as an LP."""
+    from scipy import optimize  # the offline fitter's alone: not paid by `mpgpose --help`
+
     n = b.size
     X = np.exp(-np.outer(_LP_U, b))
     one = np.ones((_LP_U.size, 1))
@@ -544,6 +547,8 @@ def _least_pth(x0: np.ndarray, p: float, max_nfev: int) -> tuple[np.ndarray, int
     notorious ill-conditioning of exponential fitting far better than quasi-Newton methods.
     ``M`` is the current max error, fixed per stage, to keep residuals O(1).
     """
+    from scipy import optimize  # the offline fitter's alone: not paid by `mpgpose --help`
+
     n = x0.size // 2
     a0, b0 = np.exp(x0[:n]), np.exp(x0[n:])
     M = float(np.max(np.abs(np.exp(-np.outer(_FIT_U, b0)) @ a0 - _FIT_F)))
@@ -583,6 +588,8 @@ def _remez(
 
     Returns ``(a, b, E, iterations, converged)``; on failure the best iterate seen is returned.
     """
+    from scipy import optimize  # the offline fitter's alone: not paid by `mpgpose --help`
+
     n = a.size
     m = 2 * n + 1
     best = (a, b, math.inf)

@@ -267,10 +267,6 @@ class MPG:
         return self.tangent.shape[0]
 
     @property
-    def n_components(self) -> int:
-        return self.tangent.shape[0]
-
-    @property
     def weights(self) -> np.ndarray:
         """Linear component weights ``(K,)`` (the uniform's is :attr:`uniform_weight`)."""
         return np.exp(self.log_weight)

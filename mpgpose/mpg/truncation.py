@@ -27,10 +27,26 @@ split; they only get ``log P`` added to their log weight.
 from __future__ import annotations
 
 import numpy as np
-from scipy.special import log_ndtr, ndtri_exp
 
 from ..linalg import logsumexp
 from .normalization import log_normalizer
+
+
+# scipy.special costs ~0.25 s to import; `import mpgpose` (and so `mpgpose --help`) should not
+# pay it, only the first truncation does.
+def log_ndtr(x):
+    """``log Φ(x)``, :func:`scipy.special.log_ndtr`."""
+    from scipy.special import log_ndtr as f
+
+    return f(x)
+
+
+def ndtri_exp(y):
+    """``Φ⁻¹(exp(y))``, :func:`scipy.special.ndtri_exp`."""
+    from scipy.special import ndtri_exp as f
+
+    return f(y)
+
 
 _KAPPA = 3.0  # graded pieces sit κ sd from the face
 _RHO = 1.5  # geometric growth of the graded distances (≤ 1/(1 − 1/κ) keeps the sum smooth)

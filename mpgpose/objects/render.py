@@ -13,12 +13,15 @@ optional supersampling anti-aliases edges.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import open3d as o3d
 
 from .mesh import TexturedMesh
+
+if TYPE_CHECKING:
+    import open3d as o3d
 
 
 @dataclass
@@ -93,6 +96,9 @@ def image_rays(K: np.ndarray, width: int, height: int, ss: int = 1) -> np.ndarra
 
 def build_scene(items: list[RenderItem]) -> o3d.t.geometry.RaycastingScene:
     """A RaycastingScene with every item's triangles placed in the camera frame."""
+    # Open3D costs ~1 s and 200 MB to import: only the ray casting needs it, not `import mpgpose`.
+    import open3d as o3d
+
     scene = o3d.t.geometry.RaycastingScene()
     for it in items:
         T = np.asarray(it.T_cam_obj, float)
@@ -108,6 +114,8 @@ def cast(
     scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, dirs: np.ndarray, n_items: int
 ) -> RayHits:
     """Cast rays ``origin + t * dir`` (camera frame, (N,3) each) and return the first hits."""
+    import open3d as o3d
+
     rays = np.empty((len(dirs), 6), np.float32)
     rays[:, :3] = origins
     rays[:, 3:] = dirs
