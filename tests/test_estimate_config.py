@@ -1,13 +1,18 @@
-"""configs/estimate.yaml documents the code defaults; unknown keys are named errors."""
+"""configs/estimate.yaml documents the code defaults, types and ranges; unknown keys are named
+errors; the configuration is checked in Python as from YAML."""
 
+import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
-from mpgpose.errors import InputError
-from mpgpose.pipeline.estimator import EstimateConfig
-from mpgpose.pipeline.frames import FrameConfig
+from mpgpose.errors import InputError, ValidationError
+from mpgpose.pipeline.config import FEATURE_SOURCE_NAMES
+from mpgpose.pipeline.estimator import FEATURE_SOURCES, EstimateConfig
+from mpgpose.pipeline.frames import DepthNoise, FrameConfig
+from mpgpose.pipeline.schema import brief, specs
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,6 +28,62 @@ def test_yaml_equals_code_defaults():
     assert set(est) <= set(data)  # every estimator setting is documented
     assert data["depth_noise"] == {"sigma0_m": 0.0005, "k_per_m": 0.0015}
     assert EstimateConfig.from_yaml(ROOT / "configs" / "estimate.yaml") == EstimateConfig()
+    assert FrameConfig.from_yaml(ROOT / "configs" / "estimate.yaml") == FrameConfig()
+    assert data["rectify_alpha"] == FrameConfig().rectify_alpha
+    assert data["min_detection_score"] == FrameConfig().min_detection_score
+
+
+def _documented(text: str) -> dict[str, str]:
+    """``key -> comment`` of configs/estimate.yaml (its continuation lines joined); nested
+    keys as ``section.key``."""
+    out, section, key = {}, None, None
+    for line in text.splitlines():
+        m = re.match(r"^( *)(\w+):([^#]*)(#.*)?$", line)
+        if m:
+            indent, name, _, comment = m.groups()
+            section = name if not indent else section
+            key = name if not indent else f"{section}.{name}"
+            out[key] = (comment or "#")[1:].strip()
+        elif key and re.match(r"^ +#", line):
+            out[key] += " " + line.strip()[1:].strip()
+        else:
+            key = None
+    return out
+
+
+def test_yaml_documents_each_type_and_range():
+    doc = _documented((ROOT / "configs" / "estimate.yaml").read_text())
+    want = {k: brief(s.typ, s.rule) for k, s in specs(EstimateConfig).items()}
+    want.update({f"depth_noise.{k}": brief(s.typ, s.rule) for k, s in specs(DepthNoise).items()})
+    want.update({k: brief(s.typ, s.rule) for k, s in specs(FrameConfig).items()
+                 if k in ("rectify_alpha", "min_detection_score")})  # fmt: skip
+    assert len(want) > 95
+    for key, spec in want.items():
+        assert doc.get(key, "").startswith(f"[{spec}]"), (key, spec, doc.get(key))
+
+
+def test_python_config_is_checked_and_normalized():
+    cfg = EstimateConfig(max_features=np.int64(5), pixel_sd_px=1, box_min=(-1, -1, 0.1))
+    assert type(cfg.max_features) is int and type(cfg.pixel_sd_px) is float
+    assert cfg.box_min == [-1.0, -1.0, 0.1]
+    for bad in ({"p_wrong": 1.5}, {"depth_window_px": 2.7}, {"depth_check": "no"},
+                {"features": ["sift", "nope"]}, {"covariance_inflation": 0.0}):  # fmt: skip
+        with pytest.raises(InputError) as exc:
+            EstimateConfig(**bad)
+        assert exc.value.field == next(iter(bad))
+    with pytest.raises(InputError, match="depth_noise.sigma0_m"):
+        DepthNoise(sigma0_m=float("nan"))
+
+
+def test_feature_source_names_cover_the_estimator_table():
+    assert set(FEATURE_SOURCES) == set(FEATURE_SOURCE_NAMES)
+
+
+def test_with_file_keeps_the_error_class():
+    exc = ValidationError("not unit norm", field="components[1].tangent").with_file("m.json")
+    assert type(exc) is ValidationError
+    assert (exc.file, exc.field) == ("m.json", "components[1].tangent")
+    assert str(exc) == "m.json: components[1].tangent: not unit norm"
 
 
 def test_unknown_key_is_named(tmp_path):

@@ -106,28 +106,36 @@ def show(value) -> str:
     return repr(value)
 
 
-def describe(typ, rule: Rule) -> str:
-    """What a setting of type ``typ`` with ``rule`` expects, in words."""
+def brief(typ, rule: Rule) -> str:
+    """A setting's type and range in short, as ``configs/estimate.yaml`` writes it in brackets:
+    ``number > 0``, ``integer >= 0``, ``true/false``, ``exact | flann``, ``list of 3 numbers``."""
     if typing.get_origin(typ) is list:
         (item,) = typing.get_args(typ) or (float,)
         n = f"{rule.length} " if rule.length is not None else ""
         what = {bool: "booleans", int: "integers", float: "numbers"}.get(item, "strings")
-        text = f"a list of {n}{what}"
         if rule.choices is not None:
-            text += f" from {list(rule.choices)}"
-        if rule.nonempty:
-            text = "a non-empty " + text[2:]
-        if rule.unique:
-            text += ", each once"
+            what = f"{what} from {' | '.join(rule.choices)}"
+        text = ("non-empty " if rule.nonempty else "") + f"list of {n}{what}"
         b = rule.bounds()
-        return f"{text} {b}" if b else text
+        return text + (f" {b}" if b else "") + (", each once" if rule.unique else "")
+    if typ is bool:
+        return "true/false"
+    if typ is str:
+        return " | ".join(rule.choices) if rule.choices is not None else "string"
+    b = rule.bounds()
+    return ("integer" if typ is int else "number") + (f" {b}" if b else "")
+
+
+def describe(typ, rule: Rule) -> str:
+    """What a setting of type ``typ`` with ``rule`` expects, in words (for error messages)."""
     if typ is bool:
         return "true or false"
-    if typ is str:
-        return f"one of {list(rule.choices)}" if rule.choices is not None else "a string"
-    base = "an integer" if typ is int else "a finite number"
-    b = rule.bounds()
-    return f"{base} {b}" if b else base
+    if typ is str and rule.choices is not None:
+        return f"one of {list(rule.choices)}"
+    text = brief(typ, rule)
+    if typ is float:
+        text = "finite " + text
+    return ("an " if text[0] in "aeiou" else "a ") + text
 
 
 def _scalar(value, typ, rule: Rule):
