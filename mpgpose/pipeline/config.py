@@ -174,14 +174,5 @@ class EstimateConfig:
         """Translation box of every feature's uniform (wrong-match) component (camera frame)."""
         return Box(np.asarray(self.box_min, float), np.asarray(self.box_max, float))
 
-    def shape_symmetries_of(self, model) -> list:
-        """The shape symmetries ``T_obj_obj (4,4)`` of ``model`` that depth-based checks and
-        features honour: none when ``shape_symmetries`` is off."""
-        if not self.shape_symmetries:
-            return []
-        from ..objects.shape_symmetry import model_shape_symmetries
-
-        return model_shape_symmetries(model, self.shape_symmetry_tol_frac)
-
     def to_dict(self) -> dict:
         return asdict(self)

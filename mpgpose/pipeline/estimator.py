@@ -28,6 +28,7 @@ from ..geometry.chart import from_chart
 from ..geometry.surface import sample_surface
 from ..mpg.fusion import fuse
 from ..mpg.mixture import LOG_PI2, MPG
+from ..objects.shape_symmetry import model_shape_symmetries
 from ..sensors.depth_check import (
     component_poses,
     depth_agreement,
@@ -106,7 +107,8 @@ class DepthCheck:
         # with shape symmetries: samples and their symmetric copies (same total), so poses the
         # shape cannot tell apart score exactly alike; random samples would favour one of them
         # a little, and the check, applied to every feature, would compound that
-        syms = cfg.shape_symmetries_of(model)
+        syms = (model_shape_symmetries(model, cfg.shape_symmetry_tol_frac)
+                if cfg.shape_symmetries else [])  # fmt: skip
         n = max(1, cfg.depth_check_samples // (1 + len(syms)))
         p, nrm = sample_surface(model.mesh.vertices, model.mesh.faces, n, rng)
         self.points = np.concatenate([p] + [p @ S[:3, :3].T + S[:3, 3] for S in syms])

@@ -42,6 +42,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ..objects.shape_features import shape_features
+from ..objects.shape_symmetry import model_shape_symmetries
 from ..perception.geometric import (
     back_project_region,
     depth_support_scores,
@@ -263,7 +264,8 @@ def features(
     second = np.asarray(second, int)
     rings = np.array([k for k in order if not used[k]], int)
     # alternative hypotheses: the same scene points matched under other well-scoring poses
-    syms = cfg.shape_symmetries_of(model)
+    syms = (model_shape_symmetries(model, cfg.shape_symmetry_tol_frac)
+            if cfg.shape_symmetries else [])  # fmt: skip
     alt = alternative_matches(hyp, scene, sf, cfg, model.info.diameter, si, syms)
     hp, hr = np.arange(n_pairs), np.arange(len(rings))
     p1, m1, p2 = p_obj[first], m_obj[first], p_obj[second]
