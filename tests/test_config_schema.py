@@ -120,3 +120,15 @@ def test_shipped_configs_load(tmp_path, name):
         assert est.outlier_fraction == 0.3 and est.outlier_seed == 1
     if name == "configs/stereo.yaml":  # its stereo: section is the frame loader's default
         assert frame == FrameConfig()
+
+
+def test_config_folder_is_one_line(tmp_path, capfd):
+    cfg = tmp_path / "c.yaml"
+    cfg.mkdir()
+    out = tmp_path / "out"
+    code, stdout, err = cli(capfd, "estimate", SALT, "--model", M1, "--out", out,
+                            "--config", cfg, "--max-frames", 1, "--no-progress")  # fmt: skip
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and "Traceback" not in stdout + err, err
+    assert f"{cfg}: expected a file, found a folder" in lines[0]
+    assert not out.exists()

@@ -221,17 +221,17 @@ def check_fields(obj, prefix: str = "") -> None:
         object.__setattr__(obj, s.name, value)
 
 
-def check_keys(keys, allowed, prefix: str = "", also=()) -> None:
+def check_keys(keys, allowed, prefix: str = "") -> None:
     """Raise an :class:`InputError` for the first of ``keys`` not in ``allowed``, naming the
-    nearest valid key (among ``allowed`` and ``also``: keys valid elsewhere in the file)."""
-    allowed = set(allowed)
+    nearest valid key (``prefix``: the section, e.g. ``"stereo."``)."""
+    allowed = sorted(allowed)
     for key in keys:
         if key in allowed:
             continue
         if not isinstance(key, str):
             raise InputError(f"a setting name must be a string, got {show(key)}",
                              field=f"{prefix}{key}")  # fmt: skip
-        near = difflib.get_close_matches(key, sorted(allowed | set(also)), n=1, cutoff=0.6)
+        near = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
         hint = f"; did you mean {near[0]!r}?" if near else f"; valid keys: see {_docs(prefix)}"
         raise InputError(f"unknown setting{hint}", field=f"{prefix}{key}")
 
@@ -261,9 +261,12 @@ def read_mapping(path: str | Path) -> dict:
 
     path = Path(path)
     if not path.is_file():
-        raise InputError("config file not found", file=str(path))
+        what = "expected a file, found a folder" if path.is_dir() else "config file not found"
+        raise InputError(what, file=str(path))
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"cannot read: {exc.strerror}", file=str(path)) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
