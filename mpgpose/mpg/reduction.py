@@ -17,12 +17,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import linalg as la
 from ..errors import ValidationError
 from ..geometry import quat_distance, to_chart
 from .mixture import MPG, Box
 from .recenter import recenter_arrays
 
 DEFAULT_BOX_MARGIN = 1.0  # metres added around the components when a box must be invented
+DEFAULT_FAR_SD = 4.0
+_PAIRWISE_MAX = 512  # the all-pairs merge test builds a K×K table: only up to this K
 
 
 def _default_box(m: MPG) -> Box:
@@ -78,21 +81,65 @@ def _merge_by_label(m: MPG, label: np.ndarray) -> MPG:
     return MPG(t2, m2, c2, np.log(W) + lmax, m.uniform_log_weight, m.box, {})
 
 
-def _cap_labels(m: MPG, cap: int) -> np.ndarray:
-    """Labels keeping the ``cap`` heaviest components; every other joins its nearest one."""
-    order = np.argsort(-m.log_weight)
-    seeds, rest = order[:cap], order[cap:]
-    x = to_chart(m.tangent[seeds][None, :, :], m.tangent[rest][:, None, :])  # (R,S,3)
-    y = np.concatenate(
-        [x + m.mean[rest][:, None, :3], np.broadcast_to(m.mean[rest][:, None, 3:], x.shape)],
-        axis=-1,
-    )
-    r = y - m.mean[seeds][None]
-    d2 = np.einsum("rsi,sij,rsj->rs", r, np.linalg.inv(m.cov[seeds]), r)
-    d2[~np.isfinite(d2)] = np.inf
-    label = np.empty(len(m), dtype=int)
+def _runnalls_to(m: MPG, seed: int, w: np.ndarray, ld: np.ndarray) -> np.ndarray:
+    """Runnalls' bound on the KL increase of merging each component into component ``seed``.
+
+    ``B(i,s) = ½ [(w_i + w_s) log|P_is| − w_i log|P_i| − w_s log|P_s|]`` with ``P_is`` the
+    moment-matched covariance of the pair, the means written in the seed's chart (a common
+    chart). ``w``: weights relative to the heaviest, ``ld``: ``log|P_i|``. ``(K,)``, 0 for the
+    seed itself.
+    """
+    x = to_chart(m.tangent[seed], m.tangent)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.concatenate([x + m.mean[:, :3], m.mean[:, 3:]], axis=1) - m.mean[seed]
+        ws = w[seed]
+        f = w / (w + ws)
+        # P = f P_i + (1 − f) P_s + f (1 − f) d dᵀ, built in place (K×6×6, the hot part)
+        P = np.einsum("ki,kj->kij", d, (1.0 - f)[:, None] * d)
+        P += m.cov
+        P -= m.cov[seed]
+        P *= f[:, None, None]
+        P += m.cov[seed]
+        ld_pair = 2.0 * np.sum(np.log(np.diagonal(la.cholesky(P), axis1=1, axis2=2)), axis=1)
+        cost = 0.5 * ((w + ws) * ld_pair - w * ld - ws * ld[seed])
+    cost[~np.isfinite(cost)] = np.inf
+    cost[seed] = 0.0
+    return cost
+
+
+def _cap_labels(m: MPG, cap: int, far_sd: float) -> np.ndarray:
+    """Labels for at most ``cap`` groups; ``-1``: the component goes to the uniform.
+
+    Seeds are chosen greedily (the heaviest first, then the component whose merge into its
+    nearest seed would cost most, Runnalls' bound), every component joins the seed it costs
+    least to merge into, and a component farther than ``far_sd`` from that seed (a separate
+    mode) goes to the uniform instead of into a far-away mode. Work O(K · cap): one vectorized
+    pass over the components per seed.
+    """
+    w = np.exp(m.log_weight - m.log_weight.max())
+    ld = 2.0 * np.sum(np.log(np.diagonal(m.chol, axis1=1, axis2=2)), axis=1)
+    seeds = [int(np.argmax(w))]
+    costs = [_runnalls_to(m, seeds[0], w, ld)]
+    best = costs[0].copy()
+    while len(seeds) < cap:
+        nxt = int(np.argmax(np.where(np.isfinite(best), best, np.max(w) * 1e300)))
+        if best[nxt] <= 0.0:
+            break
+        seeds.append(nxt)
+        costs.append(_runnalls_to(m, nxt, w, ld))
+        best = np.minimum(best, costs[-1])
+    C = np.stack(costs)  # (S,K)
+    label = np.asarray(seeds)[np.argmin(C, axis=0)]
+    # Far: the member's mean is more than far_sd from its seed's (Mahalanobis with the summed
+    # covariances, in the seed's chart). Runnalls' bound alone grows only like log(1 + d²/4)
+    # for equal weights, so it would fold distinct modes into one blob.
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x = to_chart(m.tangent[label], m.tangent)
+        d = np.concatenate([x + m.mean[:, :3], m.mean[:, 3:]], axis=1) - m.mean[label]
+        z = la.solve_lower(la.cholesky(m.cov + m.cov[label]), d)
+        d2 = np.sum(z * z, axis=1)
+    label[~(d2 <= far_sd**2)] = -1
     label[seeds] = seeds
-    label[rest] = seeds[np.argmin(d2, axis=1)]
     return label
 
 
@@ -104,6 +151,7 @@ def reduce(
     merge_distance: float = 0.5,
     max_components: int = 64,
     min_weight: float = 0.0,
+    far_sd: float = DEFAULT_FAR_SD,
 ) -> MPG:
     """Prune, merge and cap a mixture (see the module docstring).
 
@@ -121,6 +169,10 @@ def reduce(
         Cap on the number of components after merging (the excess is merged, not dropped).
     min_weight
         Components lighter than this are always pruned (on top of ``prune_mass``).
+    far_sd
+        When capping, a component whose mean is farther than this from the seed it would
+        join (Mahalanobis, summed covariances) goes to the uniform component instead of into
+        a far-away mode.
 
     Returns
     -------
@@ -145,8 +197,9 @@ def reduce(
     pruned_w = float(w[prune].sum())
     report["pruned"] = int(prune.sum())
     cur = MPG(tangent[keep], mean[keep], cov[keep], lw[keep], m.uniform_log_weight, m.box, {})
-    # 2. merge
-    if merge_distance > 0 and len(cur) > 1:
+    # 2. merge (all pairs within merge_angle: only while that table stays small; larger
+    # mixtures go straight to the O(K · cap) capping below)
+    if merge_distance > 0 and 1 < len(cur) <= _PAIRWISE_MAX:
         label = _merge_labels(cur, merge_angle, merge_distance)
         n_groups = len(np.unique(label))
         if n_groups < len(cur):
@@ -161,8 +214,13 @@ def reduce(
             report["capped"] = len(cur)
             cur = MPG(np.zeros((0, 4)), np.zeros((0, 6)), np.zeros((0, 6, 6)), np.zeros(0))
         else:
-            report["capped"] = len(cur) - max_components
-            cur = _merge_by_label(cur, _cap_labels(cur, max_components))
+            label = _cap_labels(cur, max_components, far_sd)
+            out = label < 0
+            report["capped"] = len(cur) - len(np.unique(label[~out]))
+            report["capped_to_uniform"] = int(out.sum())
+            pruned_w += float(np.exp(cur.log_weight[out]).sum())
+            kept = MPG(cur.tangent[~out], cur.mean[~out], cur.cov[~out], cur.log_weight[~out])
+            cur = _merge_by_label(kept, np.searchsorted(np.nonzero(~out)[0], label[~out]))
     report["pruned_weight"] = pruned_w
     box = m.box
     lu = m.uniform_log_weight
