@@ -233,6 +233,55 @@ def bench_lever_and_inverse(rng):
     return out
 
 
+def _overlapping(K: int, rng) -> mp.MPG:
+    """K components within ~2° and 1 cm of one pose (every pair of two such mixtures overlaps)."""
+    t = mp.geometry.from_chart(np.array([1.0, 0, 0, 0]), rng.normal(0, 0.04, (K, 3)))
+    mean = np.zeros((K, 6))
+    mean[:, 3:] = rng.normal(0, 0.01, (K, 3)) + [0, 0, 1.0]
+    cov = np.array([np.diag([0.05**2] * 3 + [0.01**2] * 3)] * K)
+    return mp.MPG.from_weights(t, mean, cov, rng.dirichlet(np.ones(K)))
+
+
+def _peak_mb(fn) -> float:
+    import tracemalloc
+
+    tracemalloc.start()
+    fn()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak / 2**20
+
+
+def bench_scaling(rng):
+    """Issue 12 scale: fuse K x K overlapping mixtures with default settings (reduction on),
+    time and peak traced memory, ratio to one batched 6x6 solve of K² systems (same process).
+    Before: 64 x 64 took 8-18 s with a 3.5 GB peak (all-pairs merge table); reduce of 10,000
+    components 21 s."""
+    out = {}
+    for K in (1, 4, 16, 64, 128, 256):
+        A, B = _overlapping(K, rng), _overlapping(K, rng)
+        for m in (A, B):
+            m.log_z  # noqa: B018
+        S = np.array([np.eye(6) * 2 + 0.1] * (K * K))
+        b = np.ones((K * K, 6, 1))
+        t_solve = median_time(lambda S=S, b=b: np.linalg.solve(S, b), 5)
+        t_fuse = median_time(lambda A=A, B=B: mp.fuse(A, B), 3 if K <= 64 else 1)
+        out[f"K{K}_fuse_ms"] = 1e3 * t_fuse
+        out[f"K{K}_ratio_to_solve"] = t_fuse / t_solve
+        out[f"K{K}_peak_MB"] = _peak_mb(lambda A=A, B=B: mp.fuse(A, B))
+    K = 10_000
+    t = mp.geometry.from_chart(np.array([1.0, 0, 0, 0]), rng.normal(0, 0.3, (K, 3)))
+    mean = np.zeros((K, 6))
+    mean[:, 3:] = rng.normal(0, 0.05, (K, 3)) + [0, 0, 1]
+    big = mp.MPG.from_weights(
+        t, mean, np.array([np.diag([0.05**2] * 3 + [0.01**2] * 3)] * K), rng.dirichlet(np.ones(K))
+    )
+    big.chol  # noqa: B018
+    out["reduce_10000_to_64_s"] = median_time(lambda: mp.reduce(big), 3)
+    out["reduce_10000_peak_MB"] = _peak_mb(lambda: mp.reduce(big))
+    return out
+
+
 def main() -> None:
     rng = np.random.default_rng(2026)
     print(f"# mpgpose engine benchmark — {platform.processor() or platform.machine()}, "
@@ -242,7 +291,8 @@ def main() -> None:
            "composition": bench_composition(rng),
            "uniform_x_pg": bench_uniform_product(rng),
            "fusion_distance": bench_fusion_distance(rng),
-           "lever_and_inverse": bench_lever_and_inverse(rng)}  # fmt: skip
+           "lever_and_inverse": bench_lever_and_inverse(rng),
+           "scaling": bench_scaling(rng)}  # fmt: skip
     for group, vals in res.items():
         print(f"\n[{group}]")
         for k, v in vals.items():

@@ -25,7 +25,7 @@ from .recenter import recenter_arrays
 
 DEFAULT_BOX_MARGIN = 1.0  # metres added around the components when a box must be invented
 DEFAULT_FAR_SD = 4.0
-_PAIRWISE_MAX = 512  # the all-pairs merge test builds a K×K table: only up to this K
+_PAIRWISE_MAX = 128  # the all-pairs merge test builds a K×K table: only up to this K
 
 
 def _default_box(m: MPG) -> Box:
@@ -197,7 +197,7 @@ def reduce(
     pruned_w = float(w[prune].sum())
     report["pruned"] = int(prune.sum())
     cur = MPG(tangent[keep], mean[keep], cov[keep], lw[keep], m.uniform_log_weight, m.box, {})
-    # 2. merge (all pairs within merge_angle: only while that table stays small; larger
+    # 2. merge (all pairs within merge_angle: only while that table stays small, 128; larger
     # mixtures go straight to the O(K · cap) capping below)
     if merge_distance > 0 and 1 < len(cur) <= _PAIRWISE_MAX:
         label = _merge_labels(cur, merge_angle, merge_distance)
