@@ -10,7 +10,7 @@ cluster instead of the local process pool:
   paths, object ids and the files' sizes and modification times); the rest of a run's settings
   is installed on a worker by the run's first task there;
 - a task returns the frame's record with its files rendered in memory
-  (:func:`mpgpose.pipeline.run.compute_frame`); the client writes them atomically
+  (:func:`mpgpose.pipeline.frame_task.compute_frame`); the client writes them atomically
   (:func:`mpgpose.pipeline.run.commit_frame`), so outputs are those of a serial run and no
   worker writes into the output folder;
 - a worker lost mid-run has its tasks rescheduled on the others by the scheduler (a frame is
@@ -32,7 +32,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..errors import InputError
-from . import run as _run
+from . import frame_task
 
 CONNECT_TIMEOUT_S = 5.0
 """Seconds to wait for the scheduler to answer before giving up (exit 2)."""
@@ -60,17 +60,17 @@ def _ensure_worker_state(run_id: str, payload: dict) -> None:
         if _WORKER["run"] == run_id:
             return
         if _WORKER["models_key"] != payload["models_key"]:
-            _WORKER["models"] = _run.load_models(
+            _WORKER["models"] = frame_task.load_models(
                 [Path(p) for p in payload["model_paths"]], payload["obj_ids"]
             )
             _WORKER["models_key"] = payload["models_key"]
             _WORKER["model_loads"] += 1
-        _run._init_process({**payload, "models": _WORKER["models"]})
+        frame_task.init_process({**payload, "models": _WORKER["models"]})
         _WORKER["run"] = run_id
 
 
-def compute_frame_task(job: _run.FrameJob, run_id: str, payload: dict) -> dict:
-    """The Dask task of one frame: :func:`mpgpose.pipeline.run.compute_frame` on a worker.
+def compute_frame_task(job: frame_task.FrameJob, run_id: str, payload: dict) -> dict:
+    """The Dask task of one frame: :func:`mpgpose.pipeline.frame_task.compute_frame` on a worker.
 
     Never raises for a frame's own failure (setting up the worker included): that is a
     ``failed`` record, as in a local run.
@@ -78,9 +78,9 @@ def compute_frame_task(job: _run.FrameJob, run_id: str, payload: dict) -> dict:
     try:
         _ensure_worker_state(run_id, payload)
     except Exception as exc:
-        return _run._failed({"scene_id": job.scene_id, "im_id": job.im_id}, exc,
-                            debug=payload.get("debug", False))  # fmt: skip
-    return _run.compute_frame(job)
+        return frame_task.failed_record({"scene_id": job.scene_id, "im_id": job.im_id}, exc,
+                                        debug=payload.get("debug", False))  # fmt: skip
+    return frame_task.compute_frame(job)
 
 
 def worker_model_loads() -> int:
@@ -252,7 +252,7 @@ class DaskExecutor:
         """The ``distributed.Client``."""
         return self._client
 
-    def results(self, jobs: list[_run.FrameJob]):
+    def results(self, jobs: list[frame_task.FrameJob]):
         """Submit every job (in plan order, which is the scheduler's priority) and yield
         ``(job, record)`` as tasks finish; a task that ended in an error (a frame whose
         workers kept dying: ``KilledWorker``) yields a failed record."""
@@ -272,8 +272,8 @@ class DaskExecutor:
             try:
                 rec = fut.result()
             except Exception as exc:  # KilledWorker, or a task that failed RETRIES + 1 times
-                rec = _run._failed({"scene_id": job.scene_id, "im_id": job.im_id}, exc,
-                                   debug=self._payload.get("debug", False))  # fmt: skip
+                where = {"scene_id": job.scene_id, "im_id": job.im_id}
+                rec = frame_task.failed_record(where, exc, debug=self._payload.get("debug", False))
             fut.release()  # frees the result on the cluster
             yield job, rec
 
