@@ -32,7 +32,7 @@ from ..perception.edges import Segments3D, detect_segments, lift_segments
 from ..sensors.edge import edge_hypotheses, edge_pose_mixtures
 from .config import EstimateConfig
 from .feature_set import KIND_EDGE, FeatureSet
-from .sift_source import in_region, widen
+from .source_common import in_region, widen
 from .types import Frame
 
 
