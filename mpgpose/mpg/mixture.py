@@ -31,6 +31,7 @@ LOG_PI2 = float(np.log(np.pi**2))
 # quaternions rounded to 4 decimals: norm off by 2.9e-5 rms, 8 % of them by more than 5e-5.
 _UNIT_TOL = 5e-5
 _SYM_TOL = 1e-9
+_LOG_PDF_ENTRIES = 1 << 21
 
 
 @dataclass
@@ -328,14 +329,18 @@ class MPG:
         Raises :class:`ValidationError` for NaN / infinite / zero quaternions or translations.
         """
         q, t = _query_poses(q, t)
-        terms = self.component_log_pdf(q, t) + self.log_weight[None]
+        n, K = q.shape[0], len(self)
+        out = np.full(n, -np.inf)
+        # Chunks over queries: the (chunk, K) table stays near 2^21 entries (16 MB per array),
+        # so memory does not grow with n·K (200k points × 3718 components was 5.5 GiB).
+        chunk = max(1, _LOG_PDF_ENTRIES // max(K, 1))
+        for s in range(0, n, chunk) if K else ():
+            terms = self.component_log_pdf(q[s : s + chunk], t[s : s + chunk])
+            out[s : s + chunk] = logsumexp(terms + self.log_weight[None], axis=1)
         if self.uniform_log_weight > -np.inf:
-            inside = self.box.contains(t)
             lu = self.uniform_log_weight - LOG_PI2 - np.log(self.box.volume)
-            terms = np.concatenate([terms, np.where(inside, lu, -np.inf)[:, None]], axis=1)
-        if terms.shape[1] == 0:
-            return np.full(q.shape[0], -np.inf)
-        return logsumexp(terms, axis=1)
+            out = np.logaddexp(out, np.where(self.box.contains(t), lu, -np.inf))
+        return out
 
     def pdf(self, q: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Density w.r.t. ``dS dt`` (SO(3) volume π²) -> ``(n,)``."""

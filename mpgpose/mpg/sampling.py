@@ -13,6 +13,9 @@ import numpy as np
 from ..errors import ValidationError
 from ..geometry import from_chart
 
+_MAX_CANDIDATES = 1 << 18  # candidates per round (about 100 MB of temporaries)
+_MAX_ROUNDS = 100_000
+
 
 def _uniform_quaternions(n: int, rng: np.random.Generator) -> np.ndarray:
     q = rng.standard_normal((n, 4))
@@ -35,12 +38,18 @@ def sample_components(
     q_out, t_out, c_out = [], [], []
     need = counts.astype(np.int64).copy()
     z = np.maximum(z, 1e-6)
-    for _ in range(200):
+    for _ in range(_MAX_ROUNDS):
         active = np.nonzero(need > 0)[0]
         if active.size == 0:
             break
-        # Expected draws for the shortfall at acceptance rate Z, plus a margin.
-        draws = np.ceil(need[active] / z[active] * 1.1 + 8).astype(np.int64)
+        # Expected draws for the shortfall at acceptance rate Z, plus a margin; at most
+        # _MAX_CANDIDATES per round (each holds a gathered 6×6 factor: memory stays bounded
+        # for any n and width, e.g. 20,000 draws of a very wide PG asked for 11 GiB at once).
+        draws = np.ceil(need[active] / z[active] * 1.1 + 8)
+        total = draws.sum()
+        if total > _MAX_CANDIDATES:
+            draws = np.maximum(1.0, np.floor(draws * (_MAX_CANDIDATES / total)))
+        draws = draws.astype(np.int64)
         comp = np.repeat(active, draws)
         eps = rng.standard_normal((comp.size, 6))
         y = mean[comp] + np.einsum("nij,nj->ni", chol[comp], eps)
