@@ -255,8 +255,8 @@ def _peak_mb(fn) -> float:
 def bench_scaling(rng):
     """Issue 12 scale: fuse K x K overlapping mixtures with default settings (reduction on),
     time and peak traced memory, ratio to one batched 6x6 solve of K² systems (same process).
-    Before: 64 x 64 took 8-18 s with a 3.5 GB peak (all-pairs merge table); reduce of 10,000
-    components 21 s."""
+    Before (measured once, tracemalloc): reducing the 64 x 64 product took 16.7 s with a 6.5 GB
+    traced peak (the all-pairs merge table)."""
     out = {}
     for K in (1, 4, 16, 64, 128, 256):
         A, B = _overlapping(K, rng), _overlapping(K, rng)
