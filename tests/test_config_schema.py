@@ -15,6 +15,7 @@ import pytest
 import yaml
 
 from mpgpose.cli.main import main
+from mpgpose.errors import InputError
 from mpgpose.pipeline.config import EstimateConfig
 from mpgpose.pipeline.frames import FrameConfig
 
@@ -132,3 +133,11 @@ def test_config_folder_is_one_line(tmp_path, capfd):
     assert code == 2 and len(lines) == 1 and "Traceback" not in stdout + err, err
     assert f"{cfg}: expected a file, found a folder" in lines[0]
     assert not out.exists()
+
+
+def test_huge_value_is_one_short_line(tmp_path):
+    p = tmp_path / "c.yaml"
+    p.write_text("pixel_sd_px: 1" + "0" * 400 + "\n")  # float() of it overflows
+    with pytest.raises(InputError) as exc:
+        EstimateConfig.from_yaml(p)
+    assert exc.value.field == "pixel_sd_px" and len(str(exc.value)) < 200

@@ -103,7 +103,8 @@ def show(value) -> str:
         return "true" if value else "false"
     if isinstance(value, float) and not math.isfinite(value):
         return ".nan" if math.isnan(value) else (".inf" if value > 0 else "-.inf")
-    return repr(value)
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."  # the message stays one short line
 
 
 def brief(typ, rule: Rule) -> str:
@@ -183,7 +184,7 @@ def check_value(value, typ, rule: Rule, key: str):
                 raise ValueError
             return out
         return _scalar(value, typ, rule)
-    except (ValueError, TypeError):
+    except (ValueError, TypeError, OverflowError):  # OverflowError: float(10**400)
         raise InputError(f"expected {describe(typ, rule)}, got {show(value)}", field=key) from None
 
 
