@@ -404,3 +404,14 @@ def test_poses_validation(tmp_path, text, field, msg):
         load_poses(p)
     s = str(info.value)
     assert s.startswith(f"{p}: ") and field in s and msg in s.lower(), s
+
+
+@pytest.mark.parametrize("ext", ["json", "csv"])
+def test_utf8_byte_order_mark_accepted(tmp_path, ext):
+    """Files saved by editors that write a UTF-8 BOM load as the same mixture."""
+    m = make_mixture(3, K=3, uniform=0.2)
+    p = tmp_path / f"m.{ext}"
+    save_mixture(m, p)
+    bom = tmp_path / f"bom.{ext}"
+    bom.write_bytes(b"\xef\xbb\xbf" + p.read_bytes())
+    assert_same_arrays(load_mixture(p), load_mixture(bom))

@@ -109,7 +109,8 @@ def _read_text(path: str | os.PathLike) -> str:
     if p.is_dir():
         raise InputError("is a directory, expected a file", file=str(path))
     try:
-        return p.read_text(encoding="utf-8")
+        # utf-8-sig: a byte-order mark (written by some Windows editors) is dropped, not an error.
+        return p.read_text(encoding="utf-8-sig")
     except UnicodeDecodeError as exc:
         raise InputError(f"not UTF-8 text (byte {exc.start})", file=str(path)) from None
     except OSError as exc:
