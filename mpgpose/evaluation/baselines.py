@@ -364,6 +364,8 @@ def kabsch_icp(
     depth : (H, W), optional
         The frame's depth (metres). Without it ICP uses the matched ``p_cam`` inliers.
     """
+    import open3d  # noqa: F401  (loaded lazily; its one-time import is not the method's time)
+
     t0 = time.perf_counter()
     init = kabsch_ransac(matches.p_obj, matches.p_cam, rng, inlier_m, iterations)
     if not init.success:
