@@ -21,8 +21,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from cli_run import cli
 
-from mpgpose.cli.main import main
 from mpgpose.mpg.mixture import MPG, Box
 from mpgpose.pipeline import run as run_mod
 from mpgpose.pipeline.frames import read_camera_file
@@ -51,15 +51,6 @@ def _fixed_pose(frame, models, cfg, rng):
 def fast_estimator(monkeypatch):
     monkeypatch.setattr(run_mod, "default_estimator",
                         lambda: Estimator(_fixed_pose, lambda path: {}))  # fmt: skip
-
-
-def cli(capfd, *args) -> tuple[int, str, str]:
-    """``(exit code, stdout, stderr)`` of ``mpgpose ARGS`` run in this process."""
-    capfd.readouterr()
-    with pytest.raises(SystemExit) as e:
-        main([str(a) for a in args])
-    out, err = capfd.readouterr()
-    return e.value.code, out, err
 
 
 def assert_one_clear_line(code: int, out: str, err: str, expected: list[str]) -> str:

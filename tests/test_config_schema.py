@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 import yaml
+from cli_run import cli
 
-from mpgpose.cli.main import main
 from mpgpose.errors import InputError
 from mpgpose.pipeline.config import EstimateConfig
 from mpgpose.pipeline.frames import FrameConfig
@@ -65,15 +65,6 @@ CASES = {
     "not_a_mapping": ("- p_wrong: 0.5\n", ["a mapping of settings at the top level"]),
     "invalid_yaml": ("p_wrong: [0.5\n", ["invalid YAML at line"]),
 }
-
-
-def cli(capfd, *args) -> tuple[int, str, str]:
-    """``(exit code, stdout, stderr)`` of ``mpgpose ARGS`` run in this process."""
-    capfd.readouterr()
-    with pytest.raises(SystemExit) as e:
-        main([str(a) for a in args])
-    out, err = capfd.readouterr()
-    return e.value.code, out, err
 
 
 @pytest.mark.parametrize("name", list(CASES))
