@@ -24,6 +24,7 @@ from mpgpose.geometry import from_chart, quat_to_matrix
 from mpgpose.io.bop import image_path, read_depth, read_scene_camera, read_scene_gt
 from mpgpose.io.mixture_files import load_mixture, load_samples
 from mpgpose.mpg.mixture import MPG, Box
+from mpgpose.pipeline import frame_task
 from mpgpose.pipeline import run as run_mod
 from mpgpose.pipeline.frames import DepthNoise, FrameConfig, SceneFrames, resolve_source
 from mpgpose.pipeline.regions import Detection, box_mask, regions_from_detections, rle_decode
@@ -444,9 +445,9 @@ def test_mixture_to_frame_is_exact_for_components():
     cov = A @ np.swapaxes(A, 1, 2) + 1e-3 * np.eye(6)
     qs = Rotation.random(2, random_state=2).as_quat()[:, [3, 0, 1, 2]]
     m = MPG.from_weights(qs, rng.standard_normal((2, 6)) * 0.1, cov, [0.3, 0.7])
-    m2 = run_mod.mixture_to_frame(m, R)
+    m2 = frame_task.mixture_to_frame(m, R)
     q, t, _ = m.sample(50, rng)
     r = matrix_to_quat(R)
     np.testing.assert_allclose(m2.log_pdf(qmul(np.broadcast_to(r, q.shape), q), t @ R.T),
                                m.log_pdf(q, t), rtol=1e-9, atol=1e-9)  # fmt: skip
-    assert run_mod.mode_pose(m2)[0] == pytest.approx(0.7)
+    assert frame_task.mode_pose(m2)[0] == pytest.approx(0.7)

@@ -107,17 +107,17 @@ def test_top_modes_equal_the_head_of_the_full_list():
 
 
 def test_mode_pose_and_empty_mixture():
-    from mpgpose.pipeline import run as run_mod
+    from mpgpose.pipeline import frame_task
 
     m = MPG.uniform(([-1] * 3, [1] * 3))
-    assert main_mode(m) is None and mixture_modes(m) == [] and run_mod.mode_pose(m) is None
+    assert main_mode(m) is None and mixture_modes(m) == [] and frame_task.mode_pose(m) is None
     # two components 0.5° and 0.5 mm apart with ~1° / 1 mm spreads: one mode, mass summed
     p = _wxyz(Rotation.random(random_state=7))
     p2 = _wxyz(_rot(p) * Rotation.from_rotvec(np.deg2rad(0.5) * np.array([0.6, 0.8, 0])))
     cov = np.diag([np.deg2rad(1.0) / 2] * 3 + [0.001] * 3) ** 2
     m = MPG.from_weights([p, p2], [[0, 0, 0, 0, 0, 1], [0, 0, 0, 0.0005, 0, 1]], [cov, cov],
                          [0.52, 0.48])  # fmt: skip
-    score, R, t = run_mod.mode_pose(m)
+    score, R, t = frame_task.mode_pose(m)
     assert score == pytest.approx(1.0, abs=1e-12)
     np.testing.assert_allclose(R, _rot(p).as_matrix(), atol=1e-12)
     np.testing.assert_allclose(t, [0, 0, 1], atol=1e-15)

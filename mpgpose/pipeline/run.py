@@ -58,8 +58,6 @@ from .frame_task import (
 )
 
 # the run's names before frame_task existed (tests use them)
-from .frame_task import mixture_to_frame as mixture_to_frame
-from .frame_task import mode_pose as mode_pose
 from .frames import FrameConfig, SceneFrames, check_single_frame, single_frame_kind
 from .interrupts import GracefulStop, RunInterrupted
 from .regions import read_detections
