@@ -263,7 +263,7 @@ def _run_folder(tmp_path: Path) -> tuple[Path, dict]:
 
     def row(sid, iid, score, q, t, tm):
         R = " ".join(repr(float(x)) for x in _rot(q).as_matrix().reshape(-1))
-        return f"{sid},{iid},5,{score!r},{R},{' '.join(repr(x * 1000) for x in t)},{tm!r}"
+        return f"{sid},{iid},5,{score!r},{R},{' '.join(repr(float(x) * 1000) for x in t)},{tm!r}"
 
     text = "\n".join(["scene_id,im_id,obj_id,score,R,t,time", row(0, 3, 0.7, p0, t0, 0.25),
                       row(0, 4, 1.0, p1, t1, 0.5)]) + "\n"  # fmt: skip

@@ -39,32 +39,6 @@ def bop_result_name(method: str, dataset: str, split: str) -> str:
     return f"{method}_{dataset}-{split}.csv"
 
 
-def _read_rows(path: Path) -> list[tuple[int, int, int, float, str]]:
-    """``(scene_id, im_id, obj_id, time_s, line)`` of each row of a run's results.csv."""
-    from ..pipeline.run import RESULTS_HEADER
-
-    if not path.is_file():
-        raise InputError("not found: expected the results.csv of a finished `mpgpose estimate` "
-                         "run", file=str(path))  # fmt: skip
-    lines = path.read_text(encoding="utf-8").splitlines()
-    if not lines or lines[0].strip() != RESULTS_HEADER:
-        raise InputError(f"expected the header {RESULTS_HEADER}", file=str(path), field="line 1")
-    rows = []
-    for ln, line in enumerate(lines[1:], start=2):
-        if not line.strip():
-            continue
-        cells = line.split(",")
-        try:
-            if len(cells) != 7:
-                raise ValueError(f"expected 7 columns, got {len(cells)}")
-            ids = [int(c) for c in cells[:3]]
-            tm = float(cells[6])
-        except ValueError as exc:
-            raise InputError(str(exc), file=str(path), field=f"line {ln}") from None
-        rows.append((*ids, tm, line))
-    return rows
-
-
 def bop_results_text(run_dir: str | Path, top_k: int = 1) -> str:
     """BOP results CSV text of an ``estimate`` run: its results.csv rows, or the top-k modes.
 
@@ -77,6 +51,7 @@ def bop_results_text(run_dir: str | Path, top_k: int = 1) -> str:
         ``K`` rows, its modes by decreasing posterior mass (score = mass; pose = the mode's, R
         row-major, t in mm; time = the image's, as in results.csv).
     """
+    from ..evaluation.report import read_results_csv
     from ..geometry import quat_to_matrix
     from ..io.dataset import RESULTS_CSV, object_stem
     from ..io.mixture_files import load_mixture
@@ -87,11 +62,17 @@ def bop_results_text(run_dir: str | Path, top_k: int = 1) -> str:
     if top_k < 1:
         raise InputError(f"must be >= 1, got {top_k}", field="--top-k")
     path = run_dir / RESULTS_CSV
-    rows = _read_rows(path)
+    if not path.is_file():
+        raise InputError("not found: expected the results.csv of a finished `mpgpose estimate` "
+                         "run", file=str(path))  # fmt: skip
+    lines = path.read_text(encoding="utf-8").splitlines()
+    if not lines or lines[0].strip() != RESULTS_HEADER:
+        raise InputError(f"expected the header {RESULTS_HEADER}", file=str(path), field="line 1")
+    results = read_results_csv(path)  # every row checked (names the file, line and column)
     if top_k == 1:
-        return "\n".join([RESULTS_HEADER] + [r[-1] for r in rows]) + "\n"
+        return "\n".join([RESULTS_HEADER] + [ln for ln in lines[1:] if ln.strip()]) + "\n"
     frames: dict[tuple[int, int], dict] = {}
-    for sid, iid, oid, tm, _ in rows:
+    for (sid, iid, oid), (_, _, _, tm) in sorted(results.items()):
         mp = Path(str(object_stem(run_dir, sid, iid, oid)) + ".mixture.json")
         if not mp.is_file():
             raise InputError(f"--top-k needs the mixture of results.csv's row (scene {sid}, "
