@@ -331,3 +331,40 @@ def test_export_bop_mistakes(tmp_path, args, needles):
     argv = ["export-bop", str(run), *[x for kv in opts.items() for x in kv], *extra]
     _one_error_line(*run_cli(argv), *needles)
     assert sorted(p.name for p in run.iterdir()) == before  # nothing written
+
+
+# ---------------------------------------------------------------------- BOP results CSV
+def test_bop_results_csv_text_in_bop_format_and_read_back(tmp_path):
+    """The writer's rows follow BOP's format (checked by parsing the text here with plain str
+    operations, not the reader); the reader turns mm into metres and keeps the best score."""
+    from mpgpose.io.bop import RESULTS_HEADER, read_results_csv, results_csv_text
+
+    R1 = Rotation.random(random_state=5).as_matrix()
+    R2 = Rotation.random(random_state=6).as_matrix()
+    frames = {
+        (2, 7): {"time_s": 0.25, "results": [
+            {"obj_id": 5, "score": 0.5, "R": R2.ravel().tolist(), "t_mm": [1.0, -2.5, 800.0]},
+            {"obj_id": 1, "score": 0.9, "R": R1.ravel().tolist(), "t_mm": [10.0, 20.0, 30.0]},
+        ]},
+        (1, 3): {"results": [{"obj_id": 1, "score": 1.0, "R": np.eye(3).ravel().tolist(),
+                              "t_mm": [-0.0, 0.0, 500.0]}]},
+    }  # fmt: skip
+    text = results_csv_text(frames)
+    lines = text.splitlines()
+    assert lines[0] == RESULTS_HEADER == "scene_id,im_id,obj_id,score,R,t,time"
+    assert [ln.split(",")[:3] for ln in lines[1:]] == [["1", "3", "1"], ["2", "7", "1"],
+                                                       ["2", "7", "5"]]  # fmt: skip
+    cells = lines[2].split(",")
+    assert np.allclose([float(x) for x in cells[4].split()], R1.ravel(), rtol=0, atol=1e-15)
+    assert [float(x) for x in cells[5].split()] == [10.0, 20.0, 30.0]
+    assert lines[1].split(",")[5] == "0 0 500" and lines[1].split(",")[6] == "-1"  # no -0
+    # A second, lower-scored row of object 1 in image (2, 7) is ignored by the reader.
+    p = tmp_path / "r.csv"
+    p.write_text(text + f"2,7,1,0.1,{' '.join(['0'] * 9)},0 0 0,0.25\n", encoding="utf-8")
+    res = read_results_csv(p)
+    assert sorted(res) == [(1, 3, 1), (2, 7, 1), (2, 7, 5)]
+    score, R, t, tm = res[(2, 7, 1)]
+    assert score == 0.9 and tm == 0.25
+    assert np.allclose(R, R1, rtol=0, atol=1e-15)
+    assert np.allclose(t, [0.01, 0.02, 0.03], rtol=0, atol=1e-15)  # mm -> m
+    assert np.allclose(res[(2, 7, 5)][2], [0.001, -0.0025, 0.8], rtol=0, atol=1e-15)

@@ -51,12 +51,11 @@ def bop_results_text(run_dir: str | Path, top_k: int = 1) -> str:
         ``K`` rows, its modes by decreasing posterior mass (score = mass; pose = the mode's, R
         row-major, t in mm; time = the image's, as in results.csv).
     """
-    from ..evaluation.report import read_results_csv
     from ..geometry import quat_to_matrix
+    from ..io.bop import RESULTS_HEADER, read_results_csv, results_csv_text
     from ..io.dataset import RESULTS_CSV, object_stem
     from ..io.mixture_files import load_mixture
     from ..mpg.modes import mixture_modes
-    from ..pipeline.run import RESULTS_HEADER, results_csv_text
 
     run_dir = Path(run_dir)
     if top_k < 1:

@@ -31,7 +31,14 @@ import numpy as np
 from ..errors import InputError
 from ..geometry import matrix_to_quat, quat_to_matrix
 from ..io.atomic import write_text_atomic
-from ..io.bop import image_path, read_depth, read_scene_camera, read_scene_gt, read_scene_gt_info
+from ..io.bop import (
+    image_path,
+    read_depth,
+    read_results_csv,
+    read_scene_camera,
+    read_scene_gt,
+    read_scene_gt_info,
+)
 from ..io.dataset import RESULTS_CSV, STATUS_JSON, SUMMARY_JSON, list_scenes, object_stem
 from ..io.mixture_files import load_mixture
 from ..mpg.modes import main_mode
@@ -112,48 +119,6 @@ def _read_json(path: Path) -> dict:
     if not isinstance(d, dict):
         raise InputError("expected a JSON object at top level", file=str(path))
     return d
-
-
-def read_results_csv(path: str | Path) -> dict[tuple[int, int, int], tuple]:
-    """BOP results CSV -> ``{(scene_id, im_id, obj_id): (score, R (3,3), t (3,) m, time_s)}``.
-
-    Where one object has several rows in a frame, the highest score wins. ``t`` is converted
-    from mm. Errors name the file, line and column.
-    """
-    path = Path(path)
-    text = path.read_text(encoding="utf-8")
-    rows = list(csv.reader(io.StringIO(text)))
-    if not rows:
-        raise InputError(
-            "empty file: expected header scene_id,im_id,obj_id,score,R,t,time", file=str(path)
-        )
-    header = [c.strip() for c in rows[0]]
-    need = ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
-    if any(c not in header for c in need):
-        raise InputError(f"header must hold {','.join(need)}", file=str(path), field="line 1")
-    col = {c: header.index(c) for c in need}
-    out: dict[tuple[int, int, int], tuple] = {}
-    for ln, cells in enumerate(rows[1:], start=2):
-        if not cells or not any(c.strip() for c in cells):
-            continue
-        where = f"line {ln}"
-        if len(cells) != len(header):
-            raise InputError(
-                f"expected {len(header)} columns, got {len(cells)}", file=str(path), field=where
-            )
-        try:
-            key = tuple(int(cells[col[c]]) for c in ("scene_id", "im_id", "obj_id"))
-            score = float(cells[col["score"]])
-            R = np.array(cells[col["R"]].split(), dtype=float)
-            t = np.array(cells[col["t"]].split(), dtype=float) / MM
-            tm = float(cells[col["time"]])
-        except ValueError as exc:
-            raise InputError(f"not a number: {exc}", file=str(path), field=where) from None
-        if R.size != 9 or t.size != 3:
-            raise InputError("R needs 9 numbers and t 3", file=str(path), field=where)
-        if key not in out or score > out[key][0]:
-            out[key] = (score, R.reshape(3, 3), t, tm)
-    return out
 
 
 def _frames_of_run(out: Path) -> tuple[list[tuple[int, int, str]], set[int]]:
@@ -863,7 +828,6 @@ __all__ = [
     "evaluate_run",
     "infer_models_dir",
     "load_thresholds",
-    "read_results_csv",
     "summarize",
     "summary_table",
     "thresholds_table",

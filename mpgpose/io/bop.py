@@ -8,6 +8,9 @@ BOP (https://bop.felk.cvut.cz/) stores a scene as a folder::
     <scene>/scene_gt.json          {"0": [{"cam_R_m2c": [9], "cam_t_m2c": [3, mm], "obj_id": n}]}
     <scene>/scene_gt_info.json     {"0": [{"bbox_obj": [x,y,w,h], "visib_fract": f, ...}]}
 
+Pose estimates are exchanged as a BOP results CSV (:func:`results_csv_text`,
+:func:`read_results_csv`; an ``estimate`` run's ``results.csv``).
+
 Poses map model to camera coordinates, ``p_cam = R p_obj + t`` (the mpgpose convention).
 mpgpose adds, for rectified stereo pairs in ``left/`` and ``right/``, the key ``"baseline"``
 (mm) to each ``scene_camera.json`` entry: the right camera is the left (= ``rgb``) camera
@@ -19,6 +22,8 @@ ascending numeric order and floats in shortest round-trip form, so output is det
 
 from __future__ import annotations
 
+import csv
+import io
 import json
 import math
 from dataclasses import dataclass, field
@@ -414,3 +419,89 @@ def image_path(scene_dir: str | Path, kind: str, im_id: int) -> Path:
 
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif")
+
+
+# ---------------------------------------------------------------------- results CSV
+#: Header of a BOP results CSV (BOP's ``bop_toolkit_lib/inout.py`` format).
+RESULTS_HEADER = "scene_id,im_id,obj_id,score,R,t,time"
+_RESULTS_COLUMNS = RESULTS_HEADER.split(",")
+
+
+def _num(x: float) -> str:
+    """Shortest round-trip text of a float (``-0`` written as ``0``, integers without ``.0``)."""
+    f = float(x) + 0.0
+    if f == int(f) and abs(f) < 1e15:
+        return str(int(f))
+    return repr(f)
+
+
+def results_csv_text(frames: dict[tuple[int, int], dict]) -> str:
+    """BOP results CSV text of per-image estimates, rows sorted by (scene_id, im_id, obj_id).
+
+    The format (BOP challenge, ``scene_id,im_id,obj_id,score,R,t,time``): one row per estimate;
+    ``R`` is the rotation matrix of the model-to-camera pose (``p_cam = R p_obj + t``) as 9
+    space-separated floats, row-major; ``t`` its translation as 3 space-separated floats in
+    **mm**; ``score`` the estimate's confidence (higher is better); ``time`` the image's
+    processing time in seconds, the same on every row of one image (-1: unknown). Floats are
+    written in shortest round-trip form, so :func:`read_results_csv` reads back the same values.
+
+    Parameters
+    ----------
+    frames : dict
+        ``(scene_id, im_id) -> {"results": [{"obj_id": int, "score": float, "R": 9 floats
+        row-major, "t_mm": 3 floats}, ...], "time_s": float}`` (an ``estimate`` frame's
+        ``done.json``; ``time_s`` missing: -1).
+
+    Returns
+    -------
+    str
+        The CSV text, header line first, ending in a newline.
+    """
+    lines = [RESULTS_HEADER]
+    for (sid, iid), doc in sorted(frames.items()):
+        tm = _num(doc.get("time_s", -1.0))
+        for r in sorted(doc.get("results", []), key=lambda r: r["obj_id"]):
+            R = " ".join(_num(x) for x in r["R"])
+            t = " ".join(_num(x) for x in r["t_mm"])
+            lines.append(f"{sid},{iid},{r['obj_id']},{_num(r['score'])},{R},{t},{tm}")
+    return "\n".join(lines) + "\n"
+
+
+def read_results_csv(path: str | Path) -> dict[tuple[int, int, int], tuple]:
+    """BOP results CSV -> ``{(scene_id, im_id, obj_id): (score, R (3,3), t (3,) m, time_s)}``.
+
+    The format is that of :func:`results_csv_text` (columns in any order, found by the header;
+    ``R`` row-major, ``t`` in mm, converted here to metres). Where one object has several rows
+    in one image, the highest score wins. Errors name the file, line and column.
+    """
+    path = Path(path)
+    text = path.read_text(encoding="utf-8")
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows:
+        raise InputError(f"empty file: expected header {RESULTS_HEADER}", file=str(path))
+    header = [c.strip() for c in rows[0]]
+    if any(c not in header for c in _RESULTS_COLUMNS):
+        raise InputError(f"header must hold {RESULTS_HEADER}", file=str(path), field="line 1")
+    col = {c: header.index(c) for c in _RESULTS_COLUMNS}
+    out: dict[tuple[int, int, int], tuple] = {}
+    for ln, cells in enumerate(rows[1:], start=2):
+        if not cells or not any(c.strip() for c in cells):
+            continue
+        where = f"line {ln}"
+        if len(cells) != len(header):
+            raise InputError(
+                f"expected {len(header)} columns, got {len(cells)}", file=str(path), field=where
+            )
+        try:
+            key = tuple(int(cells[col[c]]) for c in ("scene_id", "im_id", "obj_id"))
+            score = float(cells[col["score"]])
+            R = np.array(cells[col["R"]].split(), dtype=float)
+            t = np.array(cells[col["t"]].split(), dtype=float) / MM
+            tm = float(cells[col["time"]])
+        except ValueError as exc:
+            raise InputError(f"not a number: {exc}", file=str(path), field=where) from None
+        if R.size != 9 or t.size != 3:
+            raise InputError("R needs 9 numbers and t 3", file=str(path), field=where)
+        if key not in out or score > out[key][0]:
+            out[key] = (score, R.reshape(3, 3), t, tm)
+    return out

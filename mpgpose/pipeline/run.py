@@ -46,6 +46,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.atomic import check_output_folder, output_error, write_text_atomic
+from ..io.bop import results_csv_text
 from ..io.dataset import RESULTS_CSV, STATUS_JSON, SUMMARY_JSON, frame_dir, list_scenes
 from .frame_task import (
     DONE_JSON,
@@ -65,7 +66,6 @@ from .run_folder import FINGERPRINT_JSON, RunFolder, fingerprint_digest, make_fi
 
 KEEP_GOING_FAILED_EXIT = 3
 """Exit code of ``mpgpose estimate --keep-going`` when any frame failed (the run went on)."""
-RESULTS_HEADER = "scene_id,im_id,obj_id,score,R,t,time"
 
 
 # ---------------------------------------------------------------------- options and errors
@@ -166,14 +166,6 @@ class RunSummary:
 
     doc: dict
     failures: list[dict] = field(default_factory=list)
-
-
-def _num(x: float) -> str:
-    """Shortest round-trip text of a float (``-0`` written as ``0``)."""
-    f = float(x) + 0.0
-    if f == int(f) and abs(f) < 1e15:
-        return str(int(f))
-    return repr(f)
 
 
 def commit_frame(out: Path, rec: dict, debug: bool = False) -> dict:
@@ -397,18 +389,6 @@ def _finished_frames(out: Path) -> dict[tuple[int, int], dict]:
             continue  # cannot happen with atomic writes; treat as unfinished
         res[(int(parts[0]), int(parts[1]))] = doc
     return res
-
-
-def results_csv_text(finished: dict[tuple[int, int], dict]) -> str:
-    """BOP results CSV of all finished frames, sorted by (scene_id, im_id, obj_id)."""
-    lines = [RESULTS_HEADER]
-    for (sid, iid), doc in sorted(finished.items()):
-        for r in sorted(doc.get("results", []), key=lambda r: r["obj_id"]):
-            R = " ".join(_num(x) for x in r["R"])
-            t = " ".join(_num(x) for x in r["t_mm"])
-            lines.append(f"{sid},{iid},{r['obj_id']},{_num(r['score'])},{R},{t},"
-                         f"{_num(doc.get('time_s', -1.0))}")  # fmt: skip
-    return "\n".join(lines) + "\n"
 
 
 def _old_status(out: Path) -> dict[tuple[int, int], dict]:
