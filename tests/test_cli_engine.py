@@ -163,6 +163,11 @@ ERRORS = {
         ["fuse", "a.json", "b.json", "--max-components", "0", "-o", "o18.json"], "o18.json",
         "--max-components",
     ),
+    "no output": E(["fuse", "a.json", "b.json"], None, "--out", "missing"),
+    "--out and --output differ": E(
+        ["reduce", "a.json", "-o", "o19.json", "--output", "o20.json"], "o19.json", "--out",
+        "--output",
+    ),
 }  # fmt: skip
 
 # Mistakes also run as real subprocesses (the rest go through the same main() in-process:
@@ -364,3 +369,39 @@ def test_every_command_and_option_has_help(runs):
         for p in cmd.params:
             assert getattr(p, "help", None), (name, p.name)
         _ok(run_inproc(d, [name, "--help"]))
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["fuse", "a.json", "b.json"],
+        ["compose", "a.json", "--pose-b", POSE_B],
+        ["reduce", "a.json", "--max-components", "2"],
+        ["sample", "a.json", "-n", "50", "--seed", "3"],
+        ["density", "a.json", "--poses", "poses.csv"],
+    ],
+    ids=lambda a: a[0],
+)
+def test_old_output_spelling_is_a_hidden_alias(runs, args):
+    """``--output FILE`` (the old spelling) writes what ``-o/--out FILE`` writes; only the new
+    spelling is listed by --help; the same path given both ways is accepted."""
+    d, _, _ = runs
+    ext = ".csv" if args[0] in ("sample", "density") else ".json"
+    name = f"alias_{args[0]}"
+    for spelling in ("-o", "--out", "--output"):
+        _ok(run_inproc(d, [*args, spelling, f"{name}{spelling.strip('-')}{ext}"]))
+    _ok(run_inproc(d, [*args, "--out", f"{name}both{ext}", "--output", f"{name}both{ext}"]))
+    outs = [d / f"{name}{s}{ext}" for s in ("o", "out", "output", "both")]
+    if ext == ".json":
+        ms = [load_mixture(p) for p in outs]
+        for m in ms[1:]:
+            assert len(m) == len(ms[0])
+            assert np.allclose(m.weights, ms[0].weights, rtol=0, atol=1e-15)
+            assert np.allclose(m.mean, ms[0].mean, rtol=0, atol=1e-15)
+            assert np.allclose(m.cov, ms[0].cov, rtol=0, atol=1e-15)
+    else:
+        tables = [np.genfromtxt(p, delimiter=",", skip_header=1) for p in outs]
+        for t in tables[1:]:
+            assert t.shape == tables[0].shape and np.allclose(t, tables[0], equal_nan=True)
+    helptext = run_inproc(d, [args[0], "--help"]).stdout
+    assert "-o, --out" in helptext and "--output" not in helptext

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import typer
@@ -27,9 +28,9 @@ from ..io.mixture_files import (
 from ..mpg.composition import DEFAULT_SPLIT_TOLERANCE
 from ..mpg.mixture import MPG
 from ._app import app
+from .options import MixtureFormat, OutAlias, enum_value, out_option, resolve_out
 
-_OUT_HELP = "Output file; its extension (.json or .csv) picks the format unless --format."
-_FORMAT_HELP = "Output format, json or csv (default: from the output file's extension)."
+_OUT_HELP = "Output mixture file; its extension (.json or .csv) picks the format unless --format."
 
 
 # ---------------------------------------------------------------------- option checks
@@ -42,8 +43,9 @@ def _check_range(name: str, value: float, lo: float | None = None, hi: float | N
         raise InputError(f"must be <= {hi:g}, got {value!r}", field=name)
 
 
-def _output_format(output: Path, fmt: str | None) -> str:
+def _output_format(output: Path, fmt: MixtureFormat | str | None) -> str:
     """Resolve the output format early, so a bad name fails before any work."""
+    fmt = enum_value(fmt)
     try:
         return mixture_format(output, fmt)
     except InputError as exc:
@@ -119,35 +121,63 @@ def _print_reduction(report: dict) -> None:
 
 
 # ---------------------------------------------------------------------- shared options
-_PRUNE = typer.Option(1e-3, "--prune-mass", help="Largest total weight pruned onto the uniform.")
-_MERGE_D = typer.Option(
-    0.5, "--merge-distance", help="Merge components within this Mahalanobis distance (0: never)."
-)
-_MERGE_A = typer.Option(
-    10.0, "--merge-angle-deg", help="Never merge components whose tangent points differ more (deg)."
-)
-_MAXC = typer.Option(64, "--max-components", help="Keep at most this many components.")
-_MINW = typer.Option(0.0, "--min-weight", help="Always prune components lighter than this.")
-_FORMAT = typer.Option(None, "--format", help=_FORMAT_HELP)
+PruneMass = Annotated[
+    float,
+    typer.Option("--prune-mass", help="Largest total weight pruned onto the uniform component."),
+]
+MergeDistance = Annotated[
+    float,
+    typer.Option(
+        "--merge-distance", help="Merge components within this Mahalanobis distance (0: never)."
+    ),
+]
+MergeAngle = Annotated[
+    float,
+    typer.Option(
+        "--merge-angle-deg",
+        help="Never merge components whose tangent points differ more than this (degrees).",
+    ),
+]
+MaxComponents = Annotated[
+    int, typer.Option("--max-components", help="Keep at most this many components.")
+]
+MinWeight = Annotated[
+    float, typer.Option("--min-weight", help="Always prune components lighter than this.")
+]
+Format = Annotated[
+    MixtureFormat | None,
+    typer.Option(
+        "--format",
+        help="Output format (default: from the output file's extension).",
+        show_default=False,
+    ),
+]
+MixtureIn = Annotated[Path, typer.Argument(help="Mixture file (JSON/CSV).", show_default=False)]
 
 
 # ---------------------------------------------------------------------- fuse
 @app.command()
 def fuse(
-    mixtures: list[Path] = typer.Argument(
-        ..., help="Two or more mixture files (JSON/CSV), fused left to right.", show_default=False
-    ),
-    output: Path = typer.Option(..., "-o", "--output", help=_OUT_HELP, show_default=False),
-    iterations: int = typer.Option(3, "--iterations", help="Re-linearization rounds per fusion."),
-    no_reduce: bool = typer.Option(
-        False, "--no-reduce", help="Keep every pair product (no pruning/merging)."
-    ),
-    prune_mass: float = _PRUNE,
-    merge_distance: float = _MERGE_D,
-    merge_angle_deg: float = _MERGE_A,
-    max_components: int = _MAXC,
-    min_weight: float = _MINW,
-    fmt: str | None = _FORMAT,
+    mixtures: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Two or more mixture files (JSON/CSV), fused left to right.", show_default=False
+        ),
+    ],
+    out: Annotated[Path | None, out_option(_OUT_HELP)] = None,
+    out_alias: OutAlias = None,
+    iterations: Annotated[
+        int, typer.Option("--iterations", help="Re-linearization rounds per fusion.")
+    ] = 3,
+    no_reduce: Annotated[
+        bool, typer.Option("--no-reduce", help="Keep every pair product (no pruning/merging).")
+    ] = False,
+    prune_mass: PruneMass = 1e-3,
+    merge_distance: MergeDistance = 0.5,
+    merge_angle_deg: MergeAngle = 10.0,
+    max_components: MaxComponents = 64,
+    min_weight: MinWeight = 0.0,
+    fmt: Format = None,
 ) -> None:
     """Fuse independent evidence on one pose: the normalized product of the mixtures.
 
@@ -155,6 +185,7 @@ def fuse(
 
     Their sum is stored in the output's meta as log_evidence.
     """
+    output = resolve_out(out, out_alias)
     if len(mixtures) < 2:
         raise InputError(f"need at least two mixture files, got {len(mixtures)}", field="MIXTURES")
     _check_range("--iterations", iterations, 1, 100)
@@ -191,30 +222,38 @@ def fuse(
 # ---------------------------------------------------------------------- compose
 @app.command()
 def compose(
-    mixtures: list[Path] = typer.Argument(
-        None,
-        help="Mixture files: A B, or one file together with --pose-a or --pose-b.",
-        show_default=False,
-    ),
-    output: Path = typer.Option(..., "-o", "--output", help=_OUT_HELP, show_default=False),
-    pose_a: str | None = typer.Option(
-        None, "--pose-a", help='Exactly known first pose "qw,qx,qy,qz,tx,ty,tz" (metres).'
-    ),
-    pose_b: str | None = typer.Option(
-        None, "--pose-b", help='Exactly known second pose "qw,qx,qy,qz,tx,ty,tz" (metres).'
-    ),
-    split_tolerance: float = typer.Option(
-        DEFAULT_SPLIT_TOLERANCE,
-        "--split-tolerance",
-        help="Split wide components whose lever-arm curvature exceeds "
-        "this fraction of the translation spread (smaller = more accurate, more components).",
-    ),
-    fmt: str | None = _FORMAT,
+    mixtures: Annotated[
+        list[Path] | None,
+        typer.Argument(
+            help="Mixture files: A B, or one file together with --pose-a or --pose-b.",
+            show_default=False,
+        ),
+    ] = None,
+    out: Annotated[Path | None, out_option(_OUT_HELP)] = None,
+    out_alias: OutAlias = None,
+    pose_a: Annotated[
+        str | None,
+        typer.Option("--pose-a", help='Exactly known first pose "qw,qx,qy,qz,tx,ty,tz" (metres).'),
+    ] = None,
+    pose_b: Annotated[
+        str | None,
+        typer.Option("--pose-b", help='Exactly known second pose "qw,qx,qy,qz,tx,ty,tz" (metres).'),
+    ] = None,
+    split_tolerance: Annotated[
+        float,
+        typer.Option(
+            "--split-tolerance",
+            help="Split wide components whose lever-arm curvature exceeds this fraction of the "
+            "translation spread (smaller = more accurate, more components).",
+        ),
+    ] = DEFAULT_SPLIT_TOLERANCE,
+    fmt: Format = None,
 ) -> None:
     """Distribution of T_A ∘ T_B, e.g. T_cam_feat ∘ T_feat_obj = T_cam_obj.
 
     (q1,t1)∘(q2,t2) = (q1 q2, R(q1) t2 + t1); A and B are independent.
     """
+    output = resolve_out(out, out_alias)
     paths = list(mixtures or [])
     if pose_a is not None and pose_b is not None:
         raise InputError("give at most one of --pose-a and --pose-b", field="--pose-a")
@@ -247,18 +286,18 @@ def compose(
 # ---------------------------------------------------------------------- sample
 @app.command()
 def sample(
-    mixture: Path = typer.Argument(..., help="Mixture file (JSON/CSV).", show_default=False),
-    n: int = typer.Option(1000, "-n", "--number", help="Number of samples."),
-    seed: int = typer.Option(0, "--seed", help="Seed of numpy.random.default_rng (deterministic)."),
-    output: Path = typer.Option(
-        ...,
-        "-o",
-        "--output",
-        help="Sample CSV (qw,qx,qy,qz,tx,ty,tz,component).",
-        show_default=False,
-    ),
+    mixture: MixtureIn,
+    n: Annotated[int, typer.Option("-n", "--number", help="Number of samples.")] = 1000,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of numpy.random.default_rng (deterministic).")
+    ] = 0,
+    out: Annotated[
+        Path | None, out_option("Sample CSV to write (qw,qx,qy,qz,tx,ty,tz,component).")
+    ] = None,
+    out_alias: OutAlias = None,
 ) -> None:
     """Draw exact samples (shuffled); component -1 marks the uniform part."""
+    output = resolve_out(out, out_alias)
     _check_range("-n", n, 1, 100_000_000)
     _check_range("--seed", seed, 0)
     _check_output(output)
@@ -271,22 +310,22 @@ def sample(
 # ---------------------------------------------------------------------- density
 @app.command()
 def density(
-    mixture: Path = typer.Argument(..., help="Mixture file (JSON/CSV).", show_default=False),
-    poses: Path = typer.Option(
-        ...,
-        "--poses",
-        help="CSV with columns qw,qx,qy,qz,tx,ty,tz (others passed through).",
-        show_default=False,
-    ),
-    output: Path = typer.Option(
-        ...,
-        "-o",
-        "--output",
-        help="CSV: the input columns plus density and log_density.",
-        show_default=False,
-    ),
+    mixture: MixtureIn,
+    poses: Annotated[
+        Path,
+        typer.Option(
+            "--poses",
+            help="CSV with columns qw,qx,qy,qz,tx,ty,tz (others passed through).",
+            show_default=False,
+        ),
+    ],
+    out: Annotated[
+        Path | None, out_option("CSV to write: the input columns plus density and log_density.")
+    ] = None,
+    out_alias: OutAlias = None,
 ) -> None:
     """Evaluate the density (w.r.t. dS dt, SO(3) volume π²) at given poses."""
+    output = resolve_out(out, out_alias)
     _check_output(output)
     m = load_mixture(mixture)
     table = load_poses(poses)
@@ -298,16 +337,18 @@ def density(
 # ---------------------------------------------------------------------- reduce
 @app.command("reduce")
 def reduce_cmd(
-    mixture: Path = typer.Argument(..., help="Mixture file (JSON/CSV).", show_default=False),
-    output: Path = typer.Option(..., "-o", "--output", help=_OUT_HELP, show_default=False),
-    prune_mass: float = _PRUNE,
-    merge_distance: float = _MERGE_D,
-    merge_angle_deg: float = _MERGE_A,
-    max_components: int = _MAXC,
-    min_weight: float = _MINW,
-    fmt: str | None = _FORMAT,
+    mixture: MixtureIn,
+    out: Annotated[Path | None, out_option(_OUT_HELP)] = None,
+    out_alias: OutAlias = None,
+    prune_mass: PruneMass = 1e-3,
+    merge_distance: MergeDistance = 0.5,
+    merge_angle_deg: MergeAngle = 10.0,
+    max_components: MaxComponents = 64,
+    min_weight: MinWeight = 0.0,
+    fmt: Format = None,
 ) -> None:
     """Prune, merge and cap a mixture; pruned weight moves onto the uniform component."""
+    output = resolve_out(out, out_alias)
     settings = _reduce_settings(
         prune_mass, merge_distance, merge_angle_deg, max_components, min_weight
     )
@@ -341,8 +382,10 @@ def _fmt_pose(q, t) -> str:
 
 @app.command()
 def info(
-    mixture: Path = typer.Argument(..., help="Mixture file (JSON/CSV).", show_default=False),
-    top: int = typer.Option(10, "--top", help="List at most this many components (heaviest)."),
+    mixture: MixtureIn,
+    top: Annotated[
+        int, typer.Option("--top", help="List at most this many components (heaviest).")
+    ] = 10,
 ) -> None:
     """Print a short summary: weights, uniform part, mode pose, spreads per component."""
     _check_range("--top", top, 0)
