@@ -202,8 +202,8 @@ def test_cli_keep_going_exit_3_and_summary_table(tmp_path, monkeypatch, capsys):
     from mpgpose.cli.main import main
 
     monkeypatch.setattr(run_mod, "default_estimator", lambda: estimator(fail_im=4))
-    with pytest.raises(SystemExit) as e:
-        main(["estimate", str(SALT), "--model", str(M1), "--out", str(tmp_path / "o"),
+    with pytest.raises(SystemExit) as e:  # -o: the short name of --out
+        main(["estimate", str(SALT), "--model", str(M1), "-o", str(tmp_path / "o"),
               "--keep-going", "--no-progress"])  # fmt: skip
     assert e.value.code == run_mod.KEEP_GOING_FAILED_EXIT == 3
     cap = capsys.readouterr()
