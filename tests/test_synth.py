@@ -25,11 +25,51 @@ def test_data_sample_regenerates(tmp_path, monkeypatch):
     """
     monkeypatch.chdir(ROOT)
     out = tmp_path / "can_rgbd"
-    res = CliRunner().invoke(app, ["synth", str(out), "--config", "configs/synth_samples.yaml",
-                                   "--obj-id", "2", "--frames", "4", "--seed", "13",
-                                   "--no-progress"])  # fmt: skip
+    res = CliRunner().invoke(app, ["synth", "-o", str(out), "--config",
+                                   "configs/synth_samples.yaml", "--obj-id", "2", "--frames", "4",
+                                   "--seed", "13", "--no-progress"])  # fmt: skip
     assert res.exit_code == 0, res.output
     compare_trees(out, SAMPLES / "can_rgbd")
+
+
+def test_synth_old_positional_out_is_a_hidden_alias(tmp_path, monkeypatch, capfd):
+    """``synth OUT`` (the old spelling) writes what ``synth -o OUT`` writes (by decoded value);
+    both spellings with different folders, or neither, are one-line mistakes (exit 2)."""
+    from cli_run import cli
+
+    monkeypatch.chdir(ROOT)
+    small = [
+        "--obj-id",
+        "1",
+        "--frames",
+        "1",
+        "--width",
+        "96",
+        "--height",
+        "72",
+        "--fx",
+        "90",
+        "--fy",
+        "90",
+        "--cx",
+        "47.5",
+        "--cy",
+        "35.5",
+        "--supersample",
+        "1",
+        "--no-progress",
+    ]
+    res = CliRunner().invoke(app, ["synth", str(tmp_path / "new"), "--seed", "3", *small])
+    assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(app, ["synth", "--out", str(tmp_path / "old"), "--seed", "3", *small])
+    assert res.exit_code == 0, res.output
+    compare_trees(tmp_path / "new", tmp_path / "old")
+    for args, needle in (([str(tmp_path / "a"), "-o", str(tmp_path / "b")], "given twice"),
+                         ([], "missing")):  # fmt: skip
+        code, _, err = cli(capfd, "synth", *args, *small)
+        lines = err.strip().splitlines()
+        assert code == 2 and len(lines) == 1 and needle in lines[0] and "--out" in lines[0], err
+        assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
 def test_data_samples_layout_and_size():

@@ -2,247 +2,229 @@
 
 from __future__ import annotations
 
+import enum
 from dataclasses import fields
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from ._app import app
+from .options import ImageFormat, out_option, resolve_out
 from .teach_cmd import load_yaml_config
+
+_OUT_HELP = (
+    "Output BOP scene folder (rgb/, depth/, left/, right/, mask_visib/, scene_camera.json, "
+    "scene_gt.json, scene_gt_info.json)."
+)
 
 
 @app.command("synth")
 def synth_cmd(
-    out: Path = typer.Argument(
-        ...,
-        help=(
-            "Output BOP scene folder (rgb/, depth/, left/, right/, mask_visib/, "
-            "scene_camera.json, scene_gt.json, scene_gt_info.json)."
+    out: Annotated[Path | None, out_option(_OUT_HELP)] = None,
+    out_positional: Annotated[
+        Path | None,
+        typer.Argument(
+            hidden=True,
+            show_default=False,
+            metavar="OUT",
+            help="Old spelling of -o/--out (a positional OUT), kept for existing command lines.",
         ),
-    ),
-    config: Path = typer.Option(
-        None,
-        "--config",
-        help=(
-            "YAML file with any of the options below (configs/synth.yaml documents "
-            "all defaults); options override it."
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option(
+            "--config",
+            help="YAML file with any of the options below (configs/synth.yaml documents "
+            "all defaults); options override it.",
         ),
-    ),
-    models: Path = typer.Option(
-        None,
-        "--models",
-        help=("BOP models/ folder (default models)."),
-    ),
-    obj_id: list[int] = typer.Option(
-        None,
-        "--obj-id",
-        help=("Object ids to place, one instance each per frame (repeatable) (default 1)."),
-    ),
-    frames: int = typer.Option(
-        None,
-        "--frames",
-        help=("Number of frames (default 6)."),
-    ),
-    seed: int = typer.Option(
-        None,
-        "--seed",
-        help=("Random seed; frame i uses (seed, i) (default 0)."),
-    ),
-    width: int = typer.Option(
-        None,
-        "--width",
-        help=("Image width in px (default 640)."),
-    ),
-    height: int = typer.Option(
-        None,
-        "--height",
-        help=("Image height in px (default 480)."),
-    ),
-    fx: float = typer.Option(
-        None,
-        "--fx",
-        help=("Focal length x in px (default 600)."),
-    ),
-    fy: float = typer.Option(
-        None,
-        "--fy",
-        help=("Focal length y in px (default 600)."),
-    ),
-    cx: float = typer.Option(
-        None,
-        "--cx",
-        help=("Principal point x in px (default 319.5)."),
-    ),
-    cy: float = typer.Option(
-        None,
-        "--cy",
-        help=("Principal point y in px (default 239.5)."),
-    ),
-    dist_min: float = typer.Option(
-        None,
-        "--dist-min",
-        help=("Least object depth in m (default 0.4)."),
-    ),
-    dist_max: float = typer.Option(
-        None,
-        "--dist-max",
-        help=("Largest object depth in m (default 1.2)."),
-    ),
-    center_region: float = typer.Option(
-        None,
-        "--center-region",
-        help=("Object centres project into this central fraction of the image (default 0.6)."),
-    ),
-    distractors: int = typer.Option(
-        None,
-        "--distractors",
-        help=("Random printed boxes (default 3)."),
-    ),
-    occlusion_prob: float = typer.Option(
-        None,
-        "--occlusion-prob",
-        help=("Probability of an occluding box in front of a target (default 0.5)."),
-    ),
-    ambient_min: float = typer.Option(
-        None,
-        "--ambient-min",
-        help=("Ambient light range low (default 0.25)."),
-    ),
-    ambient_max: float = typer.Option(
-        None,
-        "--ambient-max",
-        help=("Ambient light range high (default 0.55)."),
-    ),
-    diffuse_min: float = typer.Option(
-        None,
-        "--diffuse-min",
-        help=("Directional light low (default 0.4)."),
-    ),
-    diffuse_max: float = typer.Option(
-        None,
-        "--diffuse-max",
-        help=("Directional light high (default 0.9)."),
-    ),
-    supersample: int = typer.Option(
-        None,
-        "--supersample",
-        help=("Samples per pixel side (default 2)."),
-    ),
-    blur_max: float = typer.Option(
-        None,
-        "--blur-max",
-        help=("Largest Gaussian blur sigma, px (default 0.8)."),
-    ),
-    noise_min: float = typer.Option(
-        None,
-        "--noise-min",
-        help=("Least image noise sigma, grey levels (default 1)."),
-    ),
-    noise_max: float = typer.Option(
-        None,
-        "--noise-max",
-        help=("Largest image noise sigma (default 3)."),
-    ),
-    depth: bool = typer.Option(
-        None,
-        "--depth/--no-depth",
-        help=("Write depth/ (default yes)."),
-    ),
-    depth_scale: float = typer.Option(
-        None,
-        "--depth-scale",
-        help=("depth_mm = PNG value * scale (default 0.1)."),
-    ),
-    depth_noise_a: float = typer.Option(
-        None,
-        "--depth-noise-a",
-        help=("Depth noise sigma = a + b z^2: a in m (default 0.0005)."),
-    ),
-    depth_noise_b: float = typer.Option(
-        None,
-        "--depth-noise-b",
-        help=("b in 1/m (default 0.0015)."),
-    ),
-    grazing_deg: float = typer.Option(
-        None,
-        "--grazing-deg",
-        help=("No depth beyond this viewing angle, deg (default 78)."),
-    ),
-    edge_jump: float = typer.Option(
-        None,
-        "--edge-jump",
-        help=("Depth step (m) that counts as an edge (default 0.02)."),
-    ),
-    edge_drop: float = typer.Option(
-        None,
-        "--edge-drop",
-        help=("Probability an edge pixel loses depth (default 0.7)."),
-    ),
-    dropout: float = typer.Option(
-        None,
-        "--dropout",
-        help=("Random depth dropout probability (default 0.003)."),
-    ),
-    max_range: float = typer.Option(
-        None,
-        "--max-range",
-        help=("No depth beyond this range, m (default 3)."),
-    ),
-    rgb: bool = typer.Option(
-        None,
-        "--rgb/--no-rgb",
-        help=("Write rgb/ (default yes) (left/ holds the same image)."),
-    ),
-    stereo: bool = typer.Option(
-        None,
-        "--stereo/--no-stereo",
-        help=("Write rectified left/ and right/ (default no)."),
-    ),
-    baseline: float = typer.Option(
-        None,
-        "--baseline",
-        help=("Stereo baseline in m (default 0.06)."),
-    ),
-    masks: bool = typer.Option(
-        None,
-        "--masks/--no-masks",
-        help=("Write mask_visib/ (default yes)."),
-    ),
-    image_format: str = typer.Option(
-        None,
-        "--image-format",
-        help=("png or jpg for colour images (default png)."),
-    ),
-    jpg_quality: int = typer.Option(
-        None,
-        "--jpg-quality",
-        help=("JPEG quality (default 92)."),
-    ),
-    progress: bool = typer.Option(
-        True,
-        "--progress/--no-progress",
-        help=("Show a progress bar."),
-    ),
+    ] = None,
+    models: Annotated[
+        Path | None, typer.Option("--models", help="BOP models/ folder (default models).")
+    ] = None,
+    obj_id: Annotated[
+        list[int] | None,
+        typer.Option(
+            "--obj-id",
+            help="Object ids to place, one instance each per frame (repeatable) (default 1).",
+        ),
+    ] = None,
+    frames: Annotated[
+        int | None, typer.Option("--frames", help="Number of frames (default 6).")
+    ] = None,
+    seed: Annotated[
+        int | None, typer.Option("--seed", help="Random seed; frame i uses (seed, i) (default 0).")
+    ] = None,
+    width: Annotated[
+        int | None, typer.Option("--width", help="Image width in px (default 640).")
+    ] = None,
+    height: Annotated[
+        int | None, typer.Option("--height", help="Image height in px (default 480).")
+    ] = None,
+    fx: Annotated[
+        float | None, typer.Option("--fx", help="Focal length x in px (default 600).")
+    ] = None,
+    fy: Annotated[
+        float | None, typer.Option("--fy", help="Focal length y in px (default 600).")
+    ] = None,
+    cx: Annotated[
+        float | None, typer.Option("--cx", help="Principal point x in px (default 319.5).")
+    ] = None,
+    cy: Annotated[
+        float | None, typer.Option("--cy", help="Principal point y in px (default 239.5).")
+    ] = None,
+    dist_min: Annotated[
+        float | None, typer.Option("--dist-min", help="Least object depth in m (default 0.4).")
+    ] = None,
+    dist_max: Annotated[
+        float | None, typer.Option("--dist-max", help="Largest object depth in m (default 1.2).")
+    ] = None,
+    center_region: Annotated[
+        float | None,
+        typer.Option(
+            "--center-region",
+            help="Object centres project into this central fraction of the image (default 0.6).",
+        ),
+    ] = None,
+    distractors: Annotated[
+        int | None, typer.Option("--distractors", help="Random printed boxes (default 3).")
+    ] = None,
+    occlusion_prob: Annotated[
+        float | None,
+        typer.Option(
+            "--occlusion-prob",
+            help="Probability of an occluding box in front of a target (default 0.5).",
+        ),
+    ] = None,
+    ambient_min: Annotated[
+        float | None, typer.Option("--ambient-min", help="Ambient light range low (default 0.25).")
+    ] = None,
+    ambient_max: Annotated[
+        float | None, typer.Option("--ambient-max", help="Ambient light range high (default 0.55).")
+    ] = None,
+    diffuse_min: Annotated[
+        float | None, typer.Option("--diffuse-min", help="Directional light low (default 0.4).")
+    ] = None,
+    diffuse_max: Annotated[
+        float | None, typer.Option("--diffuse-max", help="Directional light high (default 0.9).")
+    ] = None,
+    supersample: Annotated[
+        int | None, typer.Option("--supersample", help="Samples per pixel side (default 2).")
+    ] = None,
+    blur_max: Annotated[
+        float | None,
+        typer.Option("--blur-max", help="Largest Gaussian blur sigma, px (default 0.8)."),
+    ] = None,
+    noise_min: Annotated[
+        float | None,
+        typer.Option("--noise-min", help="Least image noise sigma, grey levels (default 1)."),
+    ] = None,
+    noise_max: Annotated[
+        float | None, typer.Option("--noise-max", help="Largest image noise sigma (default 3).")
+    ] = None,
+    depth: Annotated[
+        bool | None, typer.Option("--depth/--no-depth", help="Write depth/ (default yes).")
+    ] = None,
+    depth_scale: Annotated[
+        float | None,
+        typer.Option("--depth-scale", help="depth_mm = PNG value * scale (default 0.1)."),
+    ] = None,
+    depth_noise_a: Annotated[
+        float | None,
+        typer.Option(
+            "--depth-noise-a", help="Depth noise sigma = a + b z^2: a in m (default 0.0005)."
+        ),
+    ] = None,
+    depth_noise_b: Annotated[
+        float | None, typer.Option("--depth-noise-b", help="b in 1/m (default 0.0015).")
+    ] = None,
+    grazing_deg: Annotated[
+        float | None,
+        typer.Option("--grazing-deg", help="No depth beyond this viewing angle, deg (default 78)."),
+    ] = None,
+    edge_jump: Annotated[
+        float | None,
+        typer.Option("--edge-jump", help="Depth step (m) that counts as an edge (default 0.02)."),
+    ] = None,
+    edge_drop: Annotated[
+        float | None,
+        typer.Option("--edge-drop", help="Probability an edge pixel loses depth (default 0.7)."),
+    ] = None,
+    dropout: Annotated[
+        float | None,
+        typer.Option("--dropout", help="Random depth dropout probability (default 0.003)."),
+    ] = None,
+    max_range: Annotated[
+        float | None, typer.Option("--max-range", help="No depth beyond this range, m (default 3).")
+    ] = None,
+    rgb: Annotated[
+        bool | None,
+        typer.Option(
+            "--rgb/--no-rgb", help="Write rgb/ (default yes) (left/ holds the same image)."
+        ),
+    ] = None,
+    stereo: Annotated[
+        bool | None,
+        typer.Option("--stereo/--no-stereo", help="Write rectified left/ and right/ (default no)."),
+    ] = None,
+    baseline: Annotated[
+        float | None, typer.Option("--baseline", help="Stereo baseline in m (default 0.06).")
+    ] = None,
+    masks: Annotated[
+        bool | None, typer.Option("--masks/--no-masks", help="Write mask_visib/ (default yes).")
+    ] = None,
+    image_format: Annotated[
+        ImageFormat | None,
+        typer.Option(
+            "--image-format",
+            help="File format of the colour images (default png).",
+            show_default=False,
+        ),
+    ] = None,
+    jpg_quality: Annotated[
+        int | None, typer.Option("--jpg-quality", help="JPEG quality (default 92).")
+    ] = None,
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
+    ] = True,
 ) -> None:
     """Render a synthetic BOP scene (seeded: same command, same bytes on one machine and lock)."""
-    from tqdm import tqdm
-
-    from ..synth.scene import SynthConfig, generate_scene
-
-    allowed = {f.name for f in fields(SynthConfig)}
-    cfgd = load_yaml_config(config, allowed, "synth")
-    loc = dict(locals())
-    cli = {k: loc[k] for k in allowed if k in loc and loc[k] is not None}
-    if obj_id:
-        cli["obj_ids"] = list(obj_id)
-    if models is not None:
-        cli["models"] = str(models)
-    cfgd.update(cli)
-    cfg = SynthConfig(**cfgd)
-    with tqdm(total=cfg.frames, desc="synth", unit="frame", disable=not progress) as bar:
-        summary = generate_scene(cfg, out, progress=bar.update)
+    options = dict(locals())  # first: the command's options by name, before any other local
+    out = resolve_out(out, out_positional, alias_name="OUT")
+    cfg = synth_config(config, options)
+    summary = render_scene(cfg, out, progress)
     typer.echo(
         f"wrote {summary['frames']} frames ({summary['instances']} instances, distance "
         f"{summary['distance_min']:.2f}-{summary['distance_max']:.2f} m, least visible "
         f"fraction {summary['visib_fract_min']:.2f}) -> {out}"
     )
+
+
+def synth_config(config: Path | None, options: dict):
+    """The :class:`~mpgpose.synth.scene.SynthConfig` of ``--config`` overridden by the options.
+
+    ``options`` maps the command's parameter names to their values; ``None`` (not given) keeps
+    the file's value or the default; ``obj_id`` and ``models`` map to ``obj_ids`` and ``models``.
+    """
+    from ..synth.scene import SynthConfig
+
+    allowed = {f.name for f in fields(SynthConfig)}
+    cfgd = load_yaml_config(config, allowed, "synth")
+    cli = {k: options[k] for k in allowed if options.get(k) is not None}
+    cli = {k: v.value if isinstance(v, enum.Enum) else v for k, v in cli.items()}
+    if options.get("obj_id"):
+        cli["obj_ids"] = list(options["obj_id"])
+    if options.get("models") is not None:
+        cli["models"] = str(options["models"])
+    cfgd.update(cli)
+    return SynthConfig(**cfgd)
+
+
+def render_scene(cfg, out: Path, progress: bool) -> dict:
+    """Render ``cfg`` into the scene folder ``out`` with a progress bar; the scene's summary."""
+    from tqdm import tqdm
+
+    from ..synth.scene import generate_scene
+
+    with tqdm(total=cfg.frames, desc="synth", unit="frame", disable=not progress) as bar:
+        return generate_scene(cfg, out, progress=bar.update)
