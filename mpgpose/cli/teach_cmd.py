@@ -1,15 +1,17 @@
-"""``mpgpose teach``: taught SIFT features and edge features of object meshes."""
+"""``mpgpose teach``: taught SIFT features, edge features and shape features of object meshes."""
 
 from __future__ import annotations
 
 import os
-from dataclasses import fields
+from dataclasses import asdict, fields
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from ..errors import InputError
 from ._app import app
+from .options import out_option
 
 
 def load_yaml_config(path: Path | None, allowed: set[str], section: str) -> dict:
@@ -34,68 +36,16 @@ def load_yaml_config(path: Path | None, allowed: set[str], section: str) -> dict
     return data
 
 
-@app.command("teach")
-def teach_cmd(
-    model_path: Path = typer.Argument(
-        ..., help="BOP models/ folder (obj_XXXXXX.ply + models_info.json) or one mesh file "
-        "(.ply/.obj, textured or with vertex colours)."),
-    obj_id: list[int] = typer.Option(
-        None, "--obj-id", help="BOP object id(s), >= 1: of a models/ folder, teach only these "
-        "(repeatable); of a single mesh, its id (needed unless the file is named obj_XXXXXX)."),
-    images: list[Path] = typer.Option(
-        None, "--images", help="BOP scene folder(s) with rgb/, scene_camera.json, scene_gt.json "
-        "(depth/ optional): real reference frames whose keypoints are added (repeatable)."),
-    out: Path = typer.Option(
-        None, "--out", help="Output folder for a single mesh (default <models>/taught/obj_XXXXXX "
-        "or <dir>/taught/<stem>)."),
-    unit: str = typer.Option("mm", "--unit", help="Length unit of the mesh files: mm (BOP) or m."),
-    config: Path = typer.Option(
-        None, "--config", help="YAML file with teaching parameters (see configs/teach.yaml); "
-        "command-line options override it."),
-    views: int = typer.Option(
-        None, "--views", help="Number of view directions on the sphere (default 80); "
-        "0 = teach from --images only."),
-    distances: str = typer.Option(
-        None, "--distances", help="Comma-separated camera distances in metres (default 0.45,0.8)."),
-    width: int = typer.Option(None, "--width", help="Render width in pixels (default 640)."),
-    height: int = typer.Option(None, "--height", help="Render height in pixels (default 480)."),
-    focal: float = typer.Option(
-        None, "--focal", help="Render focal length in pixels (default 600)."),
-    min_obs: int = typer.Option(
-        None, "--min-obs", help="Detections a taught feature needs (default 2)."),
-    edges: bool = typer.Option(True, "--edges/--no-edges", help="Also extract edge features."),
-    min_dihedral: float = typer.Option(
-        30.0, "--min-dihedral", help="Edges: least angle (deg) between adjacent face normals."),
-    min_edge_length: float = typer.Option(
-        0.01, "--min-edge-length", help="Edges: shortest straight edge kept (metres)."),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
-) -> None:  # fmt: skip
-    """Teach object models: render a sphere of views, detect SIFT, back-project and cluster.
+def teach_config(config: Path | None, cli: dict, distances: str | None):
+    """The :class:`~mpgpose.objects.teach.TeachConfig`: defaults < ``config`` file < options.
 
-    Writes <models>/taught/obj_XXXXXX/{features.json,features.csv,descriptors.npy,edges.json}
-    (format mpgpose.features/1, docs/models.md). Deterministic: the same inputs give the same
-    bytes.
+    ``cli`` maps TeachConfig field names to option values (None = not given); ``distances`` is
+    the comma-separated ``--distances`` text.
     """
-    import numpy as np
-    from tqdm import tqdm
+    from ..objects.teach import TeachConfig
 
-    from ..objects.edges import extract_edges, save_edges
-    from ..objects.features import save_features
-    from ..objects.mesh import load_mesh
-    from ..objects.teach import (
-        MeshCaster,
-        TeachConfig,
-        features_from_observations,
-        observe,
-        observe_scene,
-        teach_sources,
-        teaching_poses,
-    )  # fmt: skip
-
-    allowed = {f.name for f in fields(TeachConfig)}
-    cfgd = load_yaml_config(config, allowed, "teach")
-    cli = {"n_views": views, "width": width, "height": height, "focal_px": focal,
-           "min_obs": min_obs}  # fmt: skip
+    cfgd = load_yaml_config(config, {f.name for f in fields(TeachConfig)}, "teach")
+    cli = dict(cli)
     if distances is not None:
         try:
             cli["distances"] = [float(x) for x in distances.split(",") if x.strip()]
@@ -105,66 +55,176 @@ def teach_cmd(
     cfg = TeachConfig(**cfgd)
     if cfg.n_views < 0 or not cfg.distances or min(cfg.distances) <= 0:
         raise InputError("need n_views >= 0 and positive distances", field="config")
-    srcs = teach_sources(model_path, obj_id or None, unit=unit)
-    if out is not None and len(srcs) > 1:
-        raise InputError("--out needs a single object (use --obj-id)", field="--out")
-    for src in srcs:
-        mesh = load_mesh(src.mesh_path, unit=src.unit)
-        if not mesh.has_color:
-            typer.echo(f"warning: {src.mesh_path} has no texture or colours: no SIFT features",
-                       err=True)  # fmt: skip
-        caster = MeshCaster(mesh)
-        syms = list(src.info.symmetries_discrete) if src.info else []
-        if src.info and src.info.symmetries_continuous:
-            from scipy.spatial.transform import Rotation
+    return cfg
 
-            for s in src.info.symmetries_continuous:
-                for a in np.arange(1, 36) * np.pi / 18:
-                    T = np.eye(4)
-                    T[:3, :3] = Rotation.from_rotvec(np.asarray(s["axis"]) * a).as_matrix()
-                    T[:3, 3] = s["offset"] - T[:3, :3] @ s["offset"]
-                    syms.append(T)
-        poses = teaching_poses(mesh, cfg) if cfg.n_views > 0 else []
-        obs = []
-        bar = tqdm(total=len(poses), desc=f"teach obj {src.obj_id}", disable=not progress,
-                   unit="view")  # fmt: skip
-        from ..objects.render import RenderItem, render
 
-        K = cfg.K()
+def symmetry_transforms(info) -> list:
+    """4x4 ``T_obj_obj`` (m) of ``info``'s discrete symmetries, continuous ones every 10°."""
+    import numpy as np
+
+    syms = list(info.symmetries_discrete) if info else []
+    if info and info.symmetries_continuous:
+        from scipy.spatial.transform import Rotation
+
+        for s in info.symmetries_continuous:
+            for a in np.arange(1, 36) * np.pi / 18:
+                T = np.eye(4)
+                T[:3, :3] = Rotation.from_rotvec(np.asarray(s["axis"]) * a).as_matrix()
+                T[:3, 3] = s["offset"] - T[:3, :3] @ s["offset"]
+                syms.append(T)
+    return syms
+
+
+def render_observations(mesh, caster, cfg, progress: bool, obj_id: int) -> tuple[list, list]:
+    """Detections on the rendered view sphere: (teaching poses, Observations per view)."""
+    import numpy as np
+    from tqdm import tqdm
+
+    from ..objects.render import RenderItem, render
+    from ..objects.teach import observe, teaching_poses
+
+    poses = teaching_poses(mesh, cfg) if cfg.n_views > 0 else []
+    K = cfg.K()
+    obs = []
+    with tqdm(total=len(poses), desc=f"teach obj {obj_id}", disable=not progress,
+              unit="view") as bar:  # fmt: skip
         for i, T in enumerate(poses):
             r = render([RenderItem(mesh, T)], K, cfg.width, cfg.height, ambient=cfg.ambient,
                        diffuse=cfg.diffuse, supersample=cfg.supersample)  # fmt: skip
             img = np.clip(np.rint(r.rgb), 0, 255).astype(np.uint8)
             obs.append(observe(caster, img, K, T, r.item == 0, cfg, i))
             bar.update(1)
-        bar.close()
-        n_img = 0
-        for d in images or []:
-            o, n = observe_scene(caster, d, src.obj_id, cfg, view_offset=len(poses) + n_img)
-            obs += o
-            n_img += n
-        if images and n_img == 0:
-            typer.echo(f"warning: no reference frame shows object {src.obj_id}", err=True)
-        from ..objects.teach import Observations
+    return poses, obs
 
-        feats, stats = features_from_observations(Observations.concat(obs), cfg, caster, poses,
-                                                  syms)  # fmt: skip
-        stats["views"] = len(poses)
-        stats["reference_images"] = n_img
+
+def write_shape_features(tdir: Path, mesh, info) -> str:
+    """Build and store the shape features (the estimator's default parameters) in ``tdir``."""
+    from ..objects import shape_features as sf
+    from ..objects.info import compute_model_info
+
+    # the diameter load_model will use: models_info.json's, else computed from the mesh
+    d = float((info or compute_model_info(mesh)).diameter)
+    feats = sf.build_shape_features(mesh, d, sf.DEFAULT_PARAMS)
+    sf.save_shape_features(tdir, feats, sf.DEFAULT_PARAMS, d, sf.mesh_digest(mesh))
+    return f"{len(feats.coarse)} shape points"
+
+
+def teach_one(src, cfg, images: list[Path], tdir: Path, opts: dict) -> str:
+    """Teach one object (``src``: ModelSource) into ``tdir``; the summary line to print.
+
+    ``opts``: ``progress``, ``edges``, ``min_dihedral``, ``min_edge_length``,
+    ``shape_features`` (the command's options).
+    """
+    from ..objects.edges import extract_edges, save_edges
+    from ..objects.features import save_features
+    from ..objects.mesh import load_mesh
+    from ..objects.teach import (
+        MeshCaster,
+        Observations,
+        features_from_observations,
+        observe_scene,
+    )  # fmt: skip
+
+    mesh = load_mesh(src.mesh_path, unit=src.unit)
+    if not mesh.has_color:
+        typer.echo(f"warning: {src.mesh_path} has no texture or colours: no SIFT features",
+                   err=True)  # fmt: skip
+    caster = MeshCaster(mesh)
+    syms = symmetry_transforms(src.info)
+    poses, obs = render_observations(mesh, caster, cfg, opts["progress"], src.obj_id)
+    n_img = 0
+    for d in images:
+        o, n = observe_scene(caster, d, src.obj_id, cfg, view_offset=len(poses) + n_img)
+        obs += o
+        n_img += n
+    if images and n_img == 0:
+        typer.echo(f"warning: no reference frame shows object {src.obj_id}", err=True)
+    feats, stats = features_from_observations(Observations.concat(obs), cfg, caster, poses,
+                                              syms)  # fmt: skip
+    stats["views"] = len(poses)
+    stats["reference_images"] = n_img
+    feats.meta = {"obj_id": src.obj_id,
+                  "mesh": os.path.relpath(src.mesh_path.resolve(), tdir.resolve()),
+                  "mesh_unit": src.unit,
+                  "teach": {"config": asdict(cfg), "stats": stats,
+                            "images": [str(p) for p in images]}}  # fmt: skip
+    save_features(tdir, feats)
+    msg = f"obj {src.obj_id}: {stats['features']} features from {stats['detections']} " \
+          f"detections ({len(poses)} views, {n_img} images)"  # fmt: skip
+    if opts["edges"]:
+        e = extract_edges(mesh, syms, min_dihedral_deg=opts["min_dihedral"],
+                          min_length=opts["min_edge_length"])  # fmt: skip
+        save_edges(tdir / "edges.json", e)
+        msg += f", {len(e)} edges"
+    if opts["shape_features"]:
+        msg += ", " + write_shape_features(tdir, mesh, src.info)
+    return f"{msg} -> {tdir}"
+
+
+@app.command("teach")
+def teach_cmd(
+    model_path: Annotated[Path, typer.Argument(
+        help="BOP models/ folder (obj_XXXXXX.ply + models_info.json) or one mesh file "
+        "(.ply/.obj, textured or with vertex colours).")],
+    obj_id: Annotated[list[int] | None, typer.Option(
+        "--obj-id", help="BOP object id(s), >= 1: of a models/ folder, teach only these "
+        "(repeatable); of a single mesh, its id (needed unless the file is named obj_XXXXXX).")
+    ] = None,
+    images: Annotated[list[Path] | None, typer.Option(
+        "--images", help="BOP scene folder(s) with rgb/, scene_camera.json, scene_gt.json "
+        "(depth/ optional): real reference frames whose keypoints are added (repeatable).")
+    ] = None,
+    out: Annotated[Path | None, out_option(
+        "Output folder for a single mesh (default <models>/taught/obj_XXXXXX or "
+        "<dir>/taught/<stem>).")] = None,
+    unit: Annotated[str, typer.Option(
+        "--unit", help="Length unit of the mesh files: mm (BOP) or m.")] = "mm",
+    config: Annotated[Path | None, typer.Option(
+        "--config", help="YAML file with teaching parameters (see configs/teach.yaml); "
+        "command-line options override it.")] = None,
+    views: Annotated[int | None, typer.Option(
+        "--views", help="Number of view directions on the sphere (default 80); "
+        "0 = teach from --images only.")] = None,
+    distances: Annotated[str | None, typer.Option(
+        "--distances", help="Comma-separated camera distances in metres (default 0.45,0.8).")
+    ] = None,
+    width: Annotated[int | None, typer.Option(
+        "--width", help="Render width in pixels (default 640).")] = None,
+    height: Annotated[int | None, typer.Option(
+        "--height", help="Render height in pixels (default 480).")] = None,
+    focal: Annotated[float | None, typer.Option(
+        "--focal", help="Render focal length in pixels (default 600).")] = None,
+    min_obs: Annotated[int | None, typer.Option(
+        "--min-obs", help="Detections a taught feature needs (default 2).")] = None,
+    edges: Annotated[bool, typer.Option(
+        "--edges/--no-edges", help="Also extract edge features.")] = True,
+    min_dihedral: Annotated[float, typer.Option(
+        "--min-dihedral", help="Edges: least angle (deg) between adjacent face normals.")
+    ] = 30.0,
+    min_edge_length: Annotated[float, typer.Option(
+        "--min-edge-length", help="Edges: shortest straight edge kept (metres).")] = 0.01,
+    shape_features: Annotated[bool, typer.Option(
+        "--shape-features/--no-shape-features", help="Also store the oriented points' shape "
+        "features (shape_features.npz, built for the estimator's default oriented_* settings; "
+        "without it they are built from the mesh in every estimate process).")] = True,
+    progress: Annotated[bool, typer.Option(
+        "--progress/--no-progress", help="Show a progress bar.")] = True,
+) -> None:  # fmt: skip
+    """Teach object models: render a sphere of views, detect SIFT, back-project and cluster.
+
+    Writes <models>/taught/obj_XXXXXX/{features.json,features.csv,descriptors.npy,edges.json,
+    shape_features.npz} (formats mpgpose.features/1, mpgpose.shape_features/1,
+    docs/models.md). Deterministic: the same inputs give the same bytes.
+    """
+    from ..objects.teach import teach_sources
+
+    cfg = teach_config(config, {"n_views": views, "width": width, "height": height,
+                                "focal_px": focal, "min_obs": min_obs}, distances)  # fmt: skip
+    srcs = teach_sources(model_path, obj_id or None, unit=unit)
+    if out is not None and len(srcs) > 1:
+        raise InputError("--out needs a single object (use --obj-id)", field="--out")
+    opts = {"progress": progress, "edges": edges, "min_dihedral": min_dihedral,
+            "min_edge_length": min_edge_length, "shape_features": shape_features}  # fmt: skip
+    for src in srcs:
         tdir = out if out is not None else src.taught_dir
-        from dataclasses import asdict
-
-        feats.meta = {"obj_id": src.obj_id,
-                      "mesh": os.path.relpath(src.mesh_path.resolve(), tdir.resolve()),
-                      "mesh_unit": src.unit,
-                      "teach": {"config": asdict(cfg), "stats": stats,
-                                "images": [str(p) for p in images or []]}}  # fmt: skip
-        save_features(tdir, feats)
-        msg = f"obj {src.obj_id}: {stats['features']} features from {stats['detections']} " \
-              f"detections ({len(poses)} views, {n_img} images)"  # fmt: skip
-        if edges:
-            e = extract_edges(mesh, syms, min_dihedral_deg=min_dihedral,
-                              min_length=min_edge_length)  # fmt: skip
-            save_edges(tdir / "edges.json", e)
-            msg += f", {len(e)} edges"
-        typer.echo(f"{msg} -> {tdir}")
+        typer.echo(teach_one(src, cfg, list(images or []), tdir, opts))

@@ -7,6 +7,7 @@ Layout of a taught model (BOP compatible, see docs/models.md)::
     <models>/taught/obj_000001/features.json   mpgpose.features/1 header (+ features.csv,
                                                descriptors.npy)
     <models>/taught/obj_000001/edges.json      mpgpose.edges/1
+    <models>/taught/obj_000001/shape_features.npz  mpgpose.shape_features/1 (optional)
 
 A single mesh file ``dir/foo.obj`` is taught into ``dir/taught/foo/`` unless told otherwise.
 """
@@ -110,6 +111,9 @@ class ObjectModel:
         (N,128) float32, view_cone_deg, ...).
     edges
         :class:`EdgeFeatures` or None if not taught.
+    taught_dir
+        The taught folder it was loaded from (None for a model built in memory): where
+        :func:`~mpgpose.objects.shape_features.shape_features` looks for stored shape features.
     """
 
     obj_id: int
@@ -117,6 +121,7 @@ class ObjectModel:
     info: ModelInfo
     features: TaughtFeatures
     edges: EdgeFeatures | None
+    taught_dir: Path | None = None
 
 
 def model_cached(model, name: str, key, make):
@@ -172,4 +177,5 @@ def load_model(path: str | Path, obj_id: int | None = None) -> ObjectModel:
     info = src.info or compute_model_info(mesh)
     ep = src.taught_dir / "edges.json"
     edges = load_edges(ep) if ep.is_file() else None
-    return ObjectModel(obj_id=src.obj_id, mesh=mesh, info=info, features=feats, edges=edges)
+    return ObjectModel(obj_id=src.obj_id, mesh=mesh, info=info, features=feats, edges=edges,
+                       taught_dir=src.taught_dir)  # fmt: skip
