@@ -296,6 +296,15 @@ def test_cli_plot(tmp_path, frame):
                      "--width-px", "500", "--height-px", "400"])  # fmt: skip
     assert code == 0, err
     assert _png_size(out) == (500, 400)
+    # The old spelling --output (a hidden alias of -o/--out) draws the same figure.
+    old = tmp_path / "f_old.png"
+    code, err = run(["plot", str(tmp_path / "m.json"), str(tmp_path / "s.csv"), "--labels", "mix",
+                     "--labels", "samples", "--model", str(MODEL), "--output", str(old),
+                     "--width-px", "500", "--height-px", "400"])  # fmt: skip
+    assert code == 0, err
+    import cv2
+
+    assert np.array_equal(cv2.imread(str(old)), cv2.imread(str(out)))
     ov = tmp_path / "o.svg"
     rgb, cam = str(SCENE / "rgb" / "000004.jpg"), str(SCENE / "scene_camera.json")
     code, err = run(["plot", str(tmp_path / "m.json"), "--model", str(MODEL), "--overlay", rgb,

@@ -10,13 +10,14 @@ from __future__ import annotations
 import math
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 import typer
 
 from ..errors import InputError
 from ._app import app
+from .options import OutAlias, PoseKind, out_option, resolve_out
 
 if TYPE_CHECKING:
     from ..objects.mesh import TexturedMesh
@@ -120,63 +121,115 @@ def _per_input(values: list[str] | None, n: int, name: str) -> list[str] | None:
 
 @app.command("plot", help=_PLOT_HELP)
 def plot(
-    inputs: list[Path] = typer.Argument(
-        ..., help="Mixture files (.json, mixture .csv) or sample CSVs.", show_default=False
-    ),
-    output: Path = typer.Option(
-        ..., "-o", "--output", help="Figure file, .png or .svg.", show_default=False
-    ),
-    samples: int = typer.Option(200, "--samples", "-n", help="Samples drawn per mixture input."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the sampling (same seed, same samples)."),
-    labels: list[str] = typer.Option(
-        None, "--labels", help="Legend name per input, repeat once per input (default: stems)."
-    ),
-    kinds: list[str] = typer.Option(
-        None,
-        "--kind",
-        help="object (silver-blue poles) or feature (green); once for all inputs or per input.",
-    ),
-    model: Path = typer.Option(
-        None,
-        "--model",
-        help="Object model: taught folder, BOP models/ folder (with --obj-id) or mesh file (mm).",
-    ),
-    obj_id: int = typer.Option(None, "--obj-id", help="Object in a BOP models/ folder."),
-    overlay: Path = typer.Option(
-        None, "--overlay", help="Colour frame to draw on instead of the 3-D view."
-    ),
-    camera: Path = typer.Option(
-        None, "--camera", help="BOP scene_camera.json with the frame's intrinsics cam_K."
-    ),
-    im_id: int = typer.Option(
-        None,
-        "--im-id",
-        help="Entry of --camera (default: the only one, or the frame's numeric file name).",
-    ),
-    camera_k: str = typer.Option(
-        None, "--camera-k", help='Intrinsics "fx,fy,cx,cy" in pixels, instead of --camera.'
-    ),
-    faint: int = typer.Option(5, "--faint", help="Overlay: sampled poses outlined faintly."),
-    flag_length: float = typer.Option(
-        None,
-        "--flag-length",
-        help="Pole length in metres (default 0.75 model diameters; without a model 30% of the "
-        "samples' extent, >= 1.5 cm, in 3-D and 5 cm on overlays).",
-    ),
-    width_px: int = typer.Option(
-        None, "--width-px", help="Figure width in pixels (default 800, overlay: frame width)."
-    ),
-    height_px: int = typer.Option(
-        None, "--height-px", help="Figure height in pixels (default 600, overlay: frame height)."
-    ),
-    elev: float = typer.Option(25.0, "--elev", help="3-D view elevation in degrees."),
-    azim: float = typer.Option(-75.0, "--azim", help="3-D view azimuth in degrees."),
+    inputs: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Mixture files (.json, mixture .csv) or sample CSVs.", show_default=False
+        ),
+    ],
+    out: Annotated[
+        Path | None, out_option("Figure file to write, .png or .svg (format from the extension).")
+    ] = None,
+    out_alias: OutAlias = None,
+    samples: Annotated[
+        int, typer.Option("--samples", "-n", help="Samples drawn per mixture input.")
+    ] = 200,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Seed of the sampling (same seed, same samples).")
+    ] = 0,
+    labels: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--labels", help="Legend name per input, repeat once per input (default: stems)."
+        ),
+    ] = None,
+    kinds: Annotated[
+        list[PoseKind] | None,
+        typer.Option(
+            "--kind",
+            help="object (silver-blue poles) or feature (green); once for all inputs or per input.",
+        ),
+    ] = None,
+    model: Annotated[
+        Path | None,
+        typer.Option(
+            "--model",
+            help="Object model: taught folder, BOP models/ folder (with --obj-id) or mesh file "
+            "(mm).",
+        ),
+    ] = None,
+    obj_id: Annotated[
+        int | None, typer.Option("--obj-id", help="Object in a BOP models/ folder.")
+    ] = None,
+    overlay: Annotated[
+        Path | None,
+        typer.Option("--overlay", help="Colour frame to draw on instead of the 3-D view."),
+    ] = None,
+    camera: Annotated[
+        Path | None,
+        typer.Option("--camera", help="BOP scene_camera.json with the frame's intrinsics cam_K."),
+    ] = None,
+    im_id: Annotated[
+        int | None,
+        typer.Option(
+            "--im-id",
+            help="Entry of --camera (default: the only one, or the frame's numeric file name).",
+        ),
+    ] = None,
+    camera_k: Annotated[
+        str | None,
+        typer.Option("--camera-k", help='Intrinsics "fx,fy,cx,cy" in pixels, instead of --camera.'),
+    ] = None,
+    faint: Annotated[
+        int, typer.Option("--faint", help="Overlay: sampled poses outlined faintly.")
+    ] = 5,
+    flag_length: Annotated[
+        float | None,
+        typer.Option(
+            "--flag-length",
+            help="Pole length in metres (default 0.75 model diameters; without a model 30% of the "
+            "samples' extent, >= 1.5 cm, in 3-D and 5 cm on overlays).",
+        ),
+    ] = None,
+    width_px: Annotated[
+        int | None,
+        typer.Option(
+            "--width-px", help="Figure width in pixels (default 800, overlay: frame width)."
+        ),
+    ] = None,
+    height_px: Annotated[
+        int | None,
+        typer.Option(
+            "--height-px", help="Figure height in pixels (default 600, overlay: frame height)."
+        ),
+    ] = None,
+    elev: Annotated[float, typer.Option("--elev", help="3-D view elevation in degrees.")] = 25.0,
+    azim: Annotated[float, typer.Option("--azim", help="3-D view azimuth in degrees.")] = -75.0,
 ) -> None:
-    from ..objects.mesh import read_image
+    output = resolve_out(out, out_alias)
+    labels, kind_names = _check_plot_options(
+        output, len(inputs), samples, faint, flag_length, elev, azim, labels, kinds
+    )
+    if overlay is None and (camera is not None or camera_k is not None or im_id is not None):
+        raise InputError("only used with --overlay", field="--camera")
+    K = image = None
+    if overlay is not None:
+        from ..objects.mesh import read_image
+
+        K = _camera_K(camera, im_id, camera_k, overlay)
+        image = read_image(overlay)
+    mesh = _load_object_mesh(model, obj_id) if model is not None else None
+    n, n_sets = draw_pose_sets(
+        inputs, output, samples=samples, rng=np.random.default_rng(seed), labels=labels,
+        kinds=kind_names, mesh=mesh, image=image, K=K, faint=faint, flag_length=flag_length,
+        width_px=width_px, height_px=height_px, elev=elev, azim=azim,
+    )  # fmt: skip
+    typer.echo(f"wrote {output}: {n} samples from {n_sets} input(s)")
+
+
+def _check_plot_options(output, n_inputs, samples, faint, flag_length, elev, azim, labels, kinds):
+    """Check the figure options before any input is read; ``(labels, kind names)`` per input."""
     from ..plots.figure import figure_format
-    from ..plots.flags import plot_flags
-    from ..plots.overlay import plot_overlay
-    from ..plots.posesets import KINDS, load_pose_set
 
     figure_format(output)
     if output.is_dir():
@@ -192,45 +245,44 @@ def plot(
     for name, v in (("--elev", elev), ("--azim", azim)):
         if not math.isfinite(v):
             raise InputError(f"must be a finite number, got {v}", field=name)
-    labels = _per_input(labels, len(inputs), "--labels")
-    kinds = _per_input(kinds, len(inputs), "--kind") or ["object"] * len(inputs)
-    for k in kinds:
-        if k not in KINDS:
-            raise InputError(f"must be one of {', '.join(KINDS)}, got {k!r}", field="--kind")
-    if overlay is None and (camera is not None or camera_k is not None or im_id is not None):
-        raise InputError("only used with --overlay", field="--camera")
-    K = image = None
-    if overlay is not None:
-        K = _camera_K(camera, im_id, camera_k, overlay)
-        image = read_image(overlay)
-    mesh = _load_object_mesh(model, obj_id) if model is not None else None
-    rng = np.random.default_rng(seed)
+    labels = _per_input(labels, n_inputs, "--labels")
+    names = [PoseKind(k).value for k in kinds] if kinds else None
+    return labels, _per_input(names, n_inputs, "--kind") or ["object"] * n_inputs
+
+
+def draw_pose_sets(
+    inputs: list[Path],
+    output: Path,
+    *,
+    samples: int,
+    rng: np.random.Generator,
+    labels: list[str] | None,
+    kinds: list[str],
+    mesh: TexturedMesh | None,
+    image: np.ndarray | None,
+    K: np.ndarray | None,
+    faint: int,
+    flag_length: float | None,
+    width_px: int | None,
+    height_px: int | None,
+    elev: float,
+    azim: float,
+) -> tuple[int, int]:
+    """Load the pose sets and draw them: on the colour frame ``image`` (H, W, 3) with intrinsics
+    ``K`` (3, 3, pixels), or as a 3-D view when ``image`` is None; ``(samples drawn, inputs)``.
+    The other options are those of ``mpgpose plot``."""
+    from ..plots.flags import plot_flags
+    from ..plots.overlay import plot_overlay
+    from ..plots.posesets import load_pose_set
+
     sets = [
         load_pose_set(p, samples, rng, label=None if labels is None else labels[i], kind=kinds[i])
         for i, p in enumerate(inputs)
     ]
-    if overlay is not None:
-        plot_overlay(
-            image,
-            K,
-            sets,
-            output,
-            mesh=mesh,
-            n_faint=faint,
-            flag_length=flag_length,
-            width_px=width_px,
-            height_px=height_px,
-        )
+    if image is not None:
+        plot_overlay(image, K, sets, output, mesh=mesh, n_faint=faint,
+                     flag_length=flag_length, width_px=width_px, height_px=height_px)  # fmt: skip
     else:
-        plot_flags(
-            sets,
-            output,
-            width_px=width_px or 800,
-            height_px=height_px or 600,
-            mesh=mesh,
-            flag_length=flag_length,
-            elev=elev,
-            azim=azim,
-        )
-    n = sum(len(s) for s in sets)
-    typer.echo(f"wrote {output}: {n} samples from {len(sets)} input(s)")
+        plot_flags(sets, output, width_px=width_px or 800, height_px=height_px or 600, mesh=mesh,
+                   flag_length=flag_length, elev=elev, azim=azim)  # fmt: skip
+    return sum(len(s) for s in sets), len(sets)
