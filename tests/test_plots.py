@@ -302,8 +302,6 @@ def test_cli_plot(tmp_path, frame):
                      "--labels", "samples", "--model", str(MODEL), "--output", str(old),
                      "--width-px", "500", "--height-px", "400"])  # fmt: skip
     assert code == 0, err
-    import cv2
-
     assert np.array_equal(cv2.imread(str(old)), cv2.imread(str(out)))
     ov = tmp_path / "o.svg"
     rgb, cam = str(SCENE / "rgb" / "000004.jpg"), str(SCENE / "scene_camera.json")
