@@ -39,7 +39,7 @@ CASES = {
     # more
     "sd_inf": ("angle_sd_deg: .inf\n", ["angle_sd_deg", ".inf", "a finite number > 0"]),
     "int_from_string": ('flann_trees: "4"\n', ["flann_trees", "'4'", "an integer >= 1"]),
-    "unknown_key": ("match_ratioo: 0.8\n", ["match_ratioo", "did you mean 'match_ratio'"]),
+    "unknown_key": ("match_ratioo: 0.8\n", ["match_ratioo", "did you mean 'sift.match_ratio'"]),
     "unknown_source": ("features: [sift, nope]\n", ["features", "'nope'", "| edges |"]),
     "no_sources": ("features: []\n", ["features", "got []", "non-empty list"]),
     "source_not_a_list": ("features: sift\n", ["features", "got 'sift'", "list of strings"]),
@@ -66,10 +66,44 @@ CASES = {
     "invalid_yaml": ("p_wrong: [0.5\n", ["invalid YAML at line"]),
 }
 
+# The same mistakes written in the sections (the spelling configs/estimate.yaml uses now); the
+# flat spellings above are the old keys, still read (with a warning once the file is valid).
+NESTED = {
+    "int_from_float": "keypoints: {depth_window_px: 2.7}\n",
+    "bool_from_string": 'depth_check: {enabled: "no"}\n',
+    "int_from_bool": "sift: {max_features: true}\n",
+    "probability_negative": "keypoints: {p_wrong: -0.5}\n",
+    "probability_above_one": "keypoints: {p_wrong: 1.5}\n",
+    "ratio_negative": "sift: {match_ratio: -1}\n",
+    "window_negative": "keypoints: {depth_window_px: -3}\n",
+    "bool_from_word": "depth_check: {enabled: maybe}\n",
+    "inflation_zero": "shared_error: {covariance_inflation: 0}\n",
+    "sd_nan": "keypoints: {pixel_sd_px: .nan}\n",
+    "sd_inf": "keypoints: {angle_sd_deg: .inf}\n",
+    "int_from_string": 'sift: {flann_trees: "4"}\n',
+    "unknown_key": "sift: {match_ratioo: 0.8}\n",
+    "unknown_choice": "sift: {match_method: kdtree}\n",
+    "list_length": "uniform: {box_min: [0, 0]}\n",
+    "box_inverted": "uniform: {box_min: [0, 0, 5]}\n",
+    "offsets_reversed": "edges: {offset_px: [8, 3]}\n",
+    "count_zero": "reasoning: {max_components: 0}\n",
+    "prune_all": "reasoning: {prune_mass: 1.0}\n",
+    "angle_above_90": "keypoints: {normal_max_tilt_deg: 120}\n",
+}
+# the nested field names the section; the unknown key's nearest name is the section's own
+NESTED_FIELDS = {
+    "unknown_key": ["sift.match_ratioo", "did you mean 'match_ratio'?"],
+    "offsets_reversed": ["edges.offset_px", "[8, 3]", "first <= last"],
+}
+ALL_CASES = {
+    **{f"flat-{k}": v for k, v in CASES.items()},
+    **{f"nested-{k}": (t, NESTED_FIELDS.get(k, CASES[k][1])) for k, t in NESTED.items()},
+}
 
-@pytest.mark.parametrize("name", list(CASES))
+
+@pytest.mark.parametrize("name", list(ALL_CASES))
 def test_config_mistake_is_one_line_exit_2_nothing_written(tmp_path, capfd, name):
-    text, expected = CASES[name]
+    text, expected = ALL_CASES[name]
     cfg = tmp_path / "bad.yaml"
     cfg.write_text(text)
     out = tmp_path / "out"
@@ -97,7 +131,7 @@ def _shipped() -> dict[str, str]:
     texts["oriented_generated"] = "features: [oriented_points]\n"  # benchmarks/oriented_generated
     # benchmarks/pipeline.py --outlier-fraction 0.3 --outlier-seed 1: the default, re-dumped
     data = yaml.safe_load(texts["configs/estimate.yaml"])
-    data.update(outlier_fraction=0.3, outlier_seed=1)
+    data["sift"].update(outlier_fraction=0.3, outlier_seed=1)
     texts["pipeline outliers"] = yaml.safe_dump(data, sort_keys=False)
     return texts
 
@@ -109,7 +143,7 @@ def test_shipped_configs_load(tmp_path, name):
     est, frame = EstimateConfig.from_yaml(p), FrameConfig.from_yaml(p)
     assert isinstance(est, EstimateConfig) and isinstance(frame, FrameConfig)
     if name == "pipeline outliers":
-        assert est.outlier_fraction == 0.3 and est.outlier_seed == 1
+        assert est.sift.outlier_fraction == 0.3 and est.sift.outlier_seed == 1
     if name == "configs/stereo.yaml":  # its stereo: section is the frame loader's default
         assert frame == FrameConfig()
 
@@ -126,9 +160,11 @@ def test_config_folder_is_one_line(tmp_path, capfd):
     assert not out.exists()
 
 
-def test_huge_value_is_one_short_line(tmp_path):
+@pytest.mark.parametrize("text", ["pixel_sd_px: 1{}\n", "keypoints: {{pixel_sd_px: 1{}}}\n"])
+def test_huge_value_is_one_short_line(tmp_path, text):
     p = tmp_path / "c.yaml"
-    p.write_text("pixel_sd_px: 1" + "0" * 400 + "\n")  # float() of it overflows
+    p.write_text(text.format("0" * 400))  # float() of it overflows
     with pytest.raises(InputError) as exc:
         EstimateConfig.from_yaml(p)
-    assert exc.value.field == "pixel_sd_px" and len(str(exc.value)) < 200
+    assert exc.value.field in ("pixel_sd_px", "keypoints.pixel_sd_px")
+    assert len(exc.value.message) < 140, exc.value.message  # the value cut at 60 characters

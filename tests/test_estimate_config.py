@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from mpgpose.errors import InputError, ValidationError
-from mpgpose.pipeline.config import FEATURE_SOURCE_NAMES
+from mpgpose.pipeline.config import FEATURE_SOURCE_NAMES, SECTIONS
 from mpgpose.pipeline.estimator import FEATURE_SOURCES, EstimateConfig
 from mpgpose.pipeline.frames import DepthNoise, FrameConfig
 from mpgpose.pipeline.schema import brief, specs
@@ -25,7 +25,9 @@ def test_yaml_equals_code_defaults():
             continue
         assert key in est, key
         assert est[key] == val, key
-    assert set(est) <= set(data)  # every estimator setting is documented
+    assert set(est) <= set(data)  # every section is in the file ...
+    for name in SECTIONS:  # ... with every setting
+        assert set(data[name]) == set(est[name]), name
     assert data["depth_noise"] == {"sigma0_m": 0.0005, "k_per_m": 0.0015}
     assert EstimateConfig.from_yaml(ROOT / "configs" / "estimate.yaml") == EstimateConfig()
     assert FrameConfig.from_yaml(ROOT / "configs" / "estimate.yaml") == FrameConfig()
@@ -53,7 +55,10 @@ def _documented(text: str) -> dict[str, str]:
 
 def test_yaml_documents_each_type_and_range():
     doc = _documented((ROOT / "configs" / "estimate.yaml").read_text())
-    want = {k: brief(s.typ, s.rule) for k, s in specs(EstimateConfig).items()}
+    want = {"features": brief(specs(EstimateConfig)["features"].typ,
+                              specs(EstimateConfig)["features"].rule)}  # fmt: skip
+    for name, cls in SECTIONS.items():
+        want.update({f"{name}.{k}": brief(s.typ, s.rule) for k, s in specs(cls).items()})
     want.update({f"depth_noise.{k}": brief(s.typ, s.rule) for k, s in specs(DepthNoise).items()})
     want.update({k: brief(s.typ, s.rule) for k, s in specs(FrameConfig).items()
                  if k in ("rectify_alpha", "min_detection_score")})  # fmt: skip
@@ -63,14 +68,21 @@ def test_yaml_documents_each_type_and_range():
 
 
 def test_python_config_is_checked_and_normalized():
-    cfg = EstimateConfig(max_features=np.int64(5), pixel_sd_px=1, box_min=(-1, -1, 0.1))
-    assert type(cfg.max_features) is int and type(cfg.pixel_sd_px) is float
-    assert cfg.box_min == [-1.0, -1.0, 0.1]
-    for bad in ({"p_wrong": 1.5}, {"depth_window_px": 2.7}, {"depth_check": "no"},
-                {"features": ["sift", "nope"]}, {"covariance_inflation": 0.0}):  # fmt: skip
+    cfg = EstimateConfig(sift={"max_features": np.int64(5)}, keypoints={"pixel_sd_px": 1},
+                         uniform={"box_min": (-1, -1, 0.1)})  # fmt: skip
+    assert type(cfg.sift.max_features) is int and type(cfg.keypoints.pixel_sd_px) is float
+    assert cfg.uniform.box_min == [-1.0, -1.0, 0.1]
+    for bad, field in (({"keypoints": {"p_wrong": 1.5}}, "keypoints.p_wrong"),
+                       ({"keypoints": {"depth_window_px": 2.7}}, "keypoints.depth_window_px"),
+                       ({"depth_check": {"enabled": "no"}}, "depth_check.enabled"),
+                       ({"features": ["sift", "nope"]}, "features"),
+                       ({"shared_error": {"covariance_inflation": 0.0}},
+                        "shared_error.covariance_inflation"),
+                       ({"p_wrong": 1.5}, "p_wrong"),  # old flat keywords: the name given
+                       ({"depth_check": "no"}, "depth_check")):  # fmt: skip
         with pytest.raises(InputError) as exc:
             EstimateConfig(**bad)
-        assert exc.value.field == next(iter(bad))
+        assert exc.value.field == field
     with pytest.raises(InputError, match="depth_noise.sigma0_m"):
         DepthNoise(sigma0_m=float("nan"))
 
@@ -113,8 +125,10 @@ def test_unknown_match_method_is_named(tmp_path):
 def test_shared_error_is_the_larger_of_the_floor_and_each_fused_source():
     from mpgpose.pipeline.estimator import shared_error
 
-    cfg = EstimateConfig(shared_error_rot_deg=0.2, shared_error_trans_m=0.0004,
-                         oriented_shared_rot_deg=0.1, oriented_shared_trans_m=0.0015)  # fmt: skip
+    cfg = EstimateConfig(
+        shared_error={"rot_deg": 0.2, "trans_m": 0.0004},
+        oriented_points={"shared_rot_deg": 0.1, "shared_trans_m": 0.0015},
+    )
     assert shared_error(cfg, ["sift"]) == (0.2, 0.0004)
     assert shared_error(cfg, []) == (0.2, 0.0004)
     assert shared_error(cfg, ["sift", "oriented_points"]) == (0.2, 0.0015)

@@ -1,24 +1,59 @@
-"""Settings of the per-frame estimator (``configs/estimate.yaml`` documents each one).
+"""Settings of the per-frame estimator, in sections (``configs/estimate.yaml`` documents each).
 
 The configuration is data: each setting's type and range is declared here
-(:func:`~mpgpose.pipeline.schema.setting`) and checked when an :class:`EstimateConfig` is made,
-from YAML or in Python (:mod:`mpgpose.pipeline.schema`); nothing here calls into the sources
-or the models.
+(:func:`~mpgpose.pipeline.schema.setting`) and checked when a section is made, from YAML or in
+Python (:mod:`mpgpose.pipeline.schema`); nothing here calls into the sources or the models.
+
+Layout: :class:`EstimateConfig` holds ``features`` (which sources are fused) and one typed
+section per idea (:data:`SECTIONS`): ``reasoning``, ``uniform``, ``shared_error``,
+``depth_check``, ``shape_symmetry``, ``verification`` and one per feature source (``sift`` and
+its ``keypoints`` sensor model, ``points``, ``edges``, ``oriented_points``), so a source can take
+its own section (``cfg.edges.p_wrong``). The frame loader's keys (:data:`FRAME_KEYS`) stay at
+the top level of the same file and are :class:`~mpgpose.pipeline.frames.FrameConfig`'s.
+
+Old flat keys (until the next release). The flat names of before (``edge_p_wrong``, ...;
+:data:`FLAT_KEYS` maps each to its ``section.key``) are still accepted:
+
+* in a YAML file, each with one :class:`DeprecatedKeyWarning` line naming the file, the old
+  key and the new one (a :class:`FutureWarning`, which Python and so the CLI show by default);
+* in ``EstimateConfig(edge_p_wrong=0.3)``, each with a :class:`DeprecationWarning` naming the
+  old keyword and the new ``section.key``.
+
+Both spellings of one setting at once are an :class:`~mpgpose.errors.InputError`. The warnings
+come only once the whole configuration is valid (a mistake stays one line).
+
+Flat attribute access for the code is kept by **properties**: for each old flat name, the class
+gets a property that reads and writes the section's attribute (``cfg.edge_p_wrong`` is
+``cfg.edges.p_wrong``), without a warning, so the sources and the estimator can move to the
+sections one at a time. The one name a section took over, ``depth_check`` (a boolean before, a
+section now), keeps working in ``if cfg.depth_check:`` because the section's truth value is its
+``enabled`` setting.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+import re
+import warnings
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
 from ..errors import InputError
 from ..mpg.mixture import Box
-from .schema import check_fields, check_keys, read_mapping, setting, specs
+from .schema import (
+    check_fields,
+    check_mapping,
+    nearest_key,
+    read_mapping,
+    setting,
+    show,
+    specs,
+)
 
 # Keys of configs/estimate.yaml that belong to the frame loader (pipeline/frames.py FrameConfig),
-# not to the estimator.
+# not to the estimator; they stay at the top level of the file.
 FRAME_KEYS = ("depth_noise", "stereo", "rectify_alpha", "min_detection_score")
 
 # Feature sources a config's ``features`` may name; pipeline/estimator.py FEATURE_SOURCES maps
@@ -29,27 +64,135 @@ FEATURE_SOURCE_NAMES = ("sift", "oriented_points", "edges", "points")
 MATCH_METHODS = ("exact", "flann")
 
 
-@dataclass
-class EstimateConfig:
-    """Settings of the per-frame estimator (``configs/estimate.yaml`` documents each one).
+class DeprecatedKeyWarning(FutureWarning):
+    """An old flat key in a configuration file (shown by default: a :class:`FutureWarning` is
+    meant for the users of a program, a :class:`DeprecationWarning` for its developers)."""
 
-    Lengths in metres, angles in degrees.
+
+class _Section:
+    """Base of a section: its settings are checked when it is made; errors name
+    ``NAME.key``. ``OLD_PREFIX`` + key is the flat name a setting had before, unless
+    ``OLD_NAMES`` gives it."""
+
+    NAME: ClassVar[str] = ""
+    OLD_PREFIX: ClassVar[str] = ""
+    OLD_NAMES: ClassVar[dict[str, str]] = {}
+
+    def __post_init__(self) -> None:
+        check_fields(self, prefix=f"{self.NAME}.")  # mpgpose/pipeline/schema.py
+
+
+@dataclass
+class ReasoningSettings(_Section):
+    """Forward reasoning (pipeline/estimator.py): fusion order, stopping, reduction."""
+
+    NAME = "reasoning"
+    consensus_seed_features: int = setting(24, ge=0)
+    consensus_max_candidates: int = setting(256, ge=1)
+    min_features: int = setting(8, ge=0)
+    stop_mode_weight: float = setting(0.9, ge=0, le=1)
+    stop_rot_sd_deg: float = setting(0.5, ge=0)
+    stop_trans_sd_m: float = setting(0.001, ge=0)
+    prune_mass: float = setting(1e-3, ge=0, lt=1)
+    merge_distance: float = setting(0.5, ge=0)
+    max_components: int = setting(32, ge=1)
+
+
+@dataclass
+class UniformSettings(_Section):
+    """Every feature's uniform (wrong-match) component: its translation box (camera frame, m)."""
+
+    NAME = "uniform"
+    box_min: list[float] = setting([-1.5, -1.5, 0.1], length=3)
+    box_max: list[float] = setting([1.5, 1.5, 3.0], length=3)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not all(lo < hi for lo, hi in zip(self.box_min, self.box_max, strict=True)):
+            raise InputError(f"expected box_min < box_max on every axis, got {self.box_min} "
+                             f"and {self.box_max}", field="uniform.box_max")  # fmt: skip
+
+
+@dataclass
+class SharedErrorSettings(_Section):
+    """Errors all features of a frame share: the covariance tempering of each feature and the
+    pose error added to the posterior (``diag(tan²(rot/2) I3, trans² I3)``)."""
+
+    NAME = "shared_error"
+    OLD_PREFIX = "shared_error_"
+    OLD_NAMES = {"covariance_inflation": "covariance_inflation"}
+    covariance_inflation: float = setting(1.0, gt=0)
+    rot_deg: float = setting(0.2, ge=0)
+    trans_m: float = setting(0.0004, ge=0)
+
+
+@dataclass
+class DepthCheckSettings(_Section):
+    """Depth check of each feature's hypotheses before fusion (sensors/depth_check.py).
+
+    Its truth value is ``enabled`` (``if cfg.depth_check:`` as when it was a flat boolean).
     """
 
-    # feature sources fused for every object, in this order of preference (see FEATURE_SOURCES)
-    features: list[str] = setting(
-        ["sift"], choices=FEATURE_SOURCE_NAMES, nonempty=True, unique=True
-    )
-    # SIFT and matching
-    sift_contrast_threshold: float = setting(0.04, ge=0)
+    NAME = "depth_check"
+    OLD_PREFIX = "depth_check_"
+    OLD_NAMES = {"enabled": "depth_check"}
+    enabled: bool = setting(True)
+    samples: int = setting(400, ge=1)
+    tol_m: float = setting(0.015, gt=0)
+    n_eff: float = setting(10.0, ge=0)
+    support: float = setting(0.0, ge=0)
+    window_px: int = setting(3, ge=0)
+    max_incidence_deg: float = setting(75.0, gt=0, le=90)
+
+    def __bool__(self) -> bool:
+        return self.enabled
+
+
+@dataclass
+class ShapeSymmetrySettings(_Section):
+    """Rotational symmetries of a mesh's shape (objects/shape_symmetry.py), used by the depth
+    check and by oriented points."""
+
+    NAME = "shape_symmetry"
+    OLD_NAMES = {"enabled": "shape_symmetries", "tol_frac": "shape_symmetry_tol_frac"}
+    enabled: bool = setting(True)
+    tol_frac: float = setting(0.01, gt=0)
+
+
+@dataclass
+class VerificationSettings(_Section):
+    """Verification of the fused mode against the depth; retries without its supporters."""
+
+    NAME = "verification"
+    OLD_PREFIX = "verify_"
+    max_violation: float = setting(0.15, ge=0, le=1)
+    attempts: int = setting(2, ge=0)
+    n_eff: float = setting(100.0, ge=0)
+
+
+@dataclass
+class SiftSettings(_Section):
+    """SIFT detection and descriptor matching ("sift"; its matches also feed "points")."""
+
+    NAME = "sift"
+    OLD_NAMES = {"contrast_threshold": "sift_contrast_threshold"}
+    contrast_threshold: float = setting(0.04, ge=0)
     match_ratio: float = setting(0.7, gt=0, le=1)
     match_method: str = setting("exact", choices=MATCH_METHODS)
     flann_trees: int = setting(4, ge=1)
     flann_checks: int = setting(128, ge=1)
+    max_features: int = setting(60, ge=1)
     # robustness experiments: replace this fraction of each frame's SIFT matches by wrong ones
     outlier_fraction: float = setting(0.0, ge=0, le=1)
     outlier_seed: int = setting(0, ge=0)
-    # keypoint sensor model
+
+
+@dataclass
+class KeypointSettings(_Section):
+    """Keypoint sensor model: a matched SIFT keypoint -> a pose mixture (sensors/keypoint.py);
+    ``pixel_sd_px`` is also the edges' localization sd."""
+
+    NAME = "keypoints"
     depth_window_px: int = setting(2, ge=0)
     max_depth_spread_m: float = setting(0.01, gt=0)
     pixel_sd_px: float = setting(1.0, gt=0)
@@ -61,118 +204,318 @@ class EstimateConfig:
     normal_max_tilt_deg: float = setting(80.0, gt=0, le=90)
     cone_prior_deg: float = setting(20.0, gt=0)
     p_wrong: float = setting(0.25, ge=0, le=1)
-    covariance_inflation: float = setting(1.0, gt=0)
     split_tolerance: float = setting(1e9, gt=0)  # no splitting: see configs/estimate.yaml
-    box_min: list[float] = setting([-1.5, -1.5, 0.1], length=3)
-    box_max: list[float] = setting([1.5, 1.5, 3.0], length=3)
-    # depth check of each feature's hypotheses before fusion (sensors/depth_check.py)
-    depth_check: bool = setting(True)
-    shape_symmetries: bool = setting(True)
-    shape_symmetry_tol_frac: float = setting(0.01, gt=0)
-    depth_check_samples: int = setting(400, ge=1)
-    depth_check_tol_m: float = setting(0.015, gt=0)
-    depth_check_n_eff: float = setting(10.0, ge=0)
-    depth_check_support: float = setting(0.0, ge=0)
-    depth_check_window_px: int = setting(3, ge=0)
-    depth_check_max_incidence_deg: float = setting(75.0, gt=0, le=90)
-    # verification of the fused mode against the depth; retries without its supporters
-    verify_max_violation: float = setting(0.15, ge=0, le=1)
-    verify_attempts: int = setting(2, ge=0)
-    verify_n_eff: float = setting(100.0, ge=0)
-    # errors that all features of a frame share (do not average out): added to the posterior
-    shared_error_rot_deg: float = setting(0.2, ge=0)
-    shared_error_trans_m: float = setting(0.0004, ge=0)
-    oriented_shared_rot_deg: float = setting(0.2, ge=0)
-    oriented_shared_trans_m: float = setting(0.0015, ge=0)
-    # edge features (pipeline/edge_source.py; used when "edges" is in `features`)
-    edge_min_length_px: float = setting(20.0, ge=0)
-    edge_min_length_m: float = setting(0.015, ge=0)
-    edge_offset_px: list[int] = setting([3, 8], length=2, ge=1)
-    edge_min_crease_deg: float = setting(20.0, ge=0, le=180)
-    edge_depth_jump_m: float = setting(0.01, gt=0)
-    edge_plane_rms_m: float = setting(0.003, gt=0)
-    edge_use_normals: bool = setting(True)
-    edge_axis_sd_deg: float = setting(45.0, gt=0)
-    edge_axis_sd_min_deg: float = setting(8.0, gt=0)
-    edge_dir_sd_min_deg: float = setting(1.5, gt=0)
-    edge_along_sd_min_m: float = setting(0.003, gt=0)
-    edge_length_tolerance: float = setting(0.15, ge=0)
-    edge_p_wrong: float = setting(0.5, ge=0, le=1)
-    edge_rank_base: float = setting(0.6, ge=0, le=1)
-    edge_max_features: int = setting(20, ge=1)
-    edge_split_tolerance: float = setting(1.0, gt=0)
-    # point-only features (pipeline/point_source.py; used when "points" is in `features`)
-    point_rotations: int = setting(60, ge=1)
-    # oriented surface points from depth (pipeline/oriented_source.py; "oriented_points")
-    oriented_voxel_frac: float = setting(0.05, gt=0)
-    oriented_fpfh_radius_frac: float = setting(0.2, gt=0)
-    oriented_normal_radius_vox: float = setting(1.5, gt=0)
-    oriented_min_points: int = setting(10, ge=1)
-    oriented_ppf_angle_deg: float = setting(12.0, gt=0, le=180)
-    oriented_ppf_alpha_bins: int = setting(30, ge=1)
-    oriented_ppf_max_per_bin: int = setting(256, ge=1)
-    oriented_ref_step: int = setting(3, ge=1)
-    oriented_peaks: int = setting(2, ge=1)
-    oriented_fpfh_knn: int = setting(0, ge=0)
-    oriented_support_tol_m: float = setting(0.01, gt=0)
-    oriented_violation_weight: float = setting(2.0, ge=0)
-    oriented_refine: int = setting(8, ge=1)
-    oriented_icp_iterations: int = setting(30, ge=0)
-    oriented_hypotheses: int = setting(2, ge=1)
-    oriented_alt_score_frac: float = setting(0.8, ge=0, le=1)
-    oriented_assoc_tol_m: float = setting(0.01, gt=0)
-    oriented_assoc_normal_deg: float = setting(45.0, gt=0, le=180)
-    oriented_point_sd_m: float = setting(0.003, gt=0)
-    oriented_tangent_sd_frac: float = setting(0.5, gt=0)
-    oriented_normal_sd_deg: float = setting(20.0, gt=0)
-    oriented_ring: int = setting(12, ge=1)
-    oriented_ring_sd_frac: float = setting(0.5, gt=0)
-    oriented_pairs: int = setting(4, ge=0)
-    oriented_p_wrong: float = setting(0.25, ge=0, le=1)
-    oriented_max_features: int = setting(120, ge=1)
-    # forward reasoning
-    max_features: int = setting(60, ge=1)
-    consensus_seed_features: int = setting(24, ge=0)
-    consensus_max_candidates: int = setting(256, ge=1)
-    min_features: int = setting(8, ge=0)
-    stop_mode_weight: float = setting(0.9, ge=0, le=1)
-    stop_rot_sd_deg: float = setting(0.5, ge=0)
-    stop_trans_sd_m: float = setting(0.001, ge=0)
-    prune_mass: float = setting(1e-3, ge=0, lt=1)
-    merge_distance: float = setting(0.5, ge=0)
-    max_components: int = setting(32, ge=1)
+
+
+@dataclass
+class PointSettings(_Section):
+    """Point-only features (pipeline/point_source.py; "points")."""
+
+    NAME = "points"
+    OLD_PREFIX = "point_"
+    rotations: int = setting(60, ge=1)
+
+
+@dataclass
+class EdgeSettings(_Section):
+    """Edge features (pipeline/edge_source.py; "edges")."""
+
+    NAME = "edges"
+    OLD_PREFIX = "edge_"
+    min_length_px: float = setting(20.0, ge=0)
+    min_length_m: float = setting(0.015, ge=0)
+    offset_px: list[int] = setting([3, 8], length=2, ge=1)
+    min_crease_deg: float = setting(20.0, ge=0, le=180)
+    depth_jump_m: float = setting(0.01, gt=0)
+    plane_rms_m: float = setting(0.003, gt=0)
+    use_normals: bool = setting(True)
+    axis_sd_deg: float = setting(45.0, gt=0)
+    axis_sd_min_deg: float = setting(8.0, gt=0)
+    dir_sd_min_deg: float = setting(1.5, gt=0)
+    along_sd_min_m: float = setting(0.003, gt=0)
+    length_tolerance: float = setting(0.15, ge=0)
+    p_wrong: float = setting(0.5, ge=0, le=1)
+    rank_base: float = setting(0.6, ge=0, le=1)
+    max_features: int = setting(20, ge=1)
+    split_tolerance: float = setting(1.0, gt=0)
 
     def __post_init__(self) -> None:
-        check_fields(self)  # types and ranges of every setting (mpgpose/pipeline/schema.py)
-        for k in range(3):
-            if not self.box_min[k] < self.box_max[k]:
-                raise InputError(f"expected box_min < box_max on every axis, got {self.box_min} "
-                                 f"and {self.box_max}", field="box_max")  # fmt: skip
-        if self.edge_offset_px[0] > self.edge_offset_px[1]:
+        super().__post_init__()
+        if self.offset_px[0] > self.offset_px[1]:
             raise InputError(f"expected [first, last] with first <= last, got "
-                             f"{self.edge_offset_px}", field="edge_offset_px")  # fmt: skip
+                             f"{self.offset_px}", field="edges.offset_px")  # fmt: skip
+
+
+@dataclass
+class OrientedPointSettings(_Section):
+    """Oriented surface points from depth (pipeline/oriented_source.py; "oriented_points")."""
+
+    NAME = "oriented_points"
+    OLD_PREFIX = "oriented_"
+    voxel_frac: float = setting(0.05, gt=0)
+    fpfh_radius_frac: float = setting(0.2, gt=0)
+    normal_radius_vox: float = setting(1.5, gt=0)
+    min_points: int = setting(10, ge=1)
+    ppf_angle_deg: float = setting(12.0, gt=0, le=180)
+    ppf_alpha_bins: int = setting(30, ge=1)
+    ppf_max_per_bin: int = setting(256, ge=1)
+    ref_step: int = setting(3, ge=1)
+    peaks: int = setting(2, ge=1)
+    fpfh_knn: int = setting(0, ge=0)
+    support_tol_m: float = setting(0.01, gt=0)
+    violation_weight: float = setting(2.0, ge=0)
+    refine: int = setting(8, ge=1)
+    icp_iterations: int = setting(30, ge=0)
+    hypotheses: int = setting(2, ge=1)
+    alt_score_frac: float = setting(0.8, ge=0, le=1)
+    assoc_tol_m: float = setting(0.01, gt=0)
+    assoc_normal_deg: float = setting(45.0, gt=0, le=180)
+    point_sd_m: float = setting(0.003, gt=0)
+    tangent_sd_frac: float = setting(0.5, gt=0)
+    normal_sd_deg: float = setting(20.0, gt=0)
+    ring: int = setting(12, ge=1)
+    ring_sd_frac: float = setting(0.5, gt=0)
+    pairs: int = setting(4, ge=0)
+    p_wrong: float = setting(0.25, ge=0, le=1)
+    max_features: int = setting(120, ge=1)
+    # errors all of an object's oriented points share (one association): docs/realdata.md
+    shared_rot_deg: float = setting(0.2, ge=0)
+    shared_trans_m: float = setting(0.0015, ge=0)
+
+
+# section name -> its class, in the order configs/estimate.yaml lists them
+SECTIONS: dict[str, type] = {c.NAME: c for c in (
+    ReasoningSettings, UniformSettings, SharedErrorSettings, DepthCheckSettings,
+    ShapeSymmetrySettings, VerificationSettings, SiftSettings, KeypointSettings,
+    PointSettings, EdgeSettings, OrientedPointSettings)}  # fmt: skip
+
+# old flat key -> "section.key" (the migration table of docs/estimate.md, checked by a test)
+FLAT_KEYS: dict[str, str] = {
+    c.OLD_NAMES.get(k, c.OLD_PREFIX + k): f"{name}.{k}"
+    for name, c in SECTIONS.items()
+    for k in specs(c)
+}
+
+
+@dataclass(init=False)
+class EstimateConfig:
+    """Settings of the per-frame estimator (``configs/estimate.yaml`` documents each one).
+
+    Lengths in metres, angles in degrees. Make it with sections, each a section object or a
+    mapping of its settings (omitted settings keep their defaults)::
+
+        EstimateConfig(features=["sift", "edges"], edges={"p_wrong": 0.4})
+
+    Old flat keywords (``edge_p_wrong=0.4``) still work for one release, with a
+    :class:`DeprecationWarning` each; flat attributes (``cfg.edge_p_wrong``) read and write the
+    sections (module docstring).
+
+    Raises
+    ------
+    InputError
+        A wrong type, a value out of range, an unknown key (naming the nearest valid one, in
+        its section or another) or one setting given in both spellings.
+    """
+
+    # feature sources fused for every object, in this order of preference (see FEATURE_SOURCES)
+    features: list[str] = setting(
+        ["sift"], choices=FEATURE_SOURCE_NAMES, nonempty=True, unique=True
+    )
+    reasoning: ReasoningSettings = field(default_factory=ReasoningSettings)
+    uniform: UniformSettings = field(default_factory=UniformSettings)
+    shared_error: SharedErrorSettings = field(default_factory=SharedErrorSettings)
+    depth_check: DepthCheckSettings = field(default_factory=DepthCheckSettings)
+    shape_symmetry: ShapeSymmetrySettings = field(default_factory=ShapeSymmetrySettings)
+    verification: VerificationSettings = field(default_factory=VerificationSettings)
+    sift: SiftSettings = field(default_factory=SiftSettings)
+    keypoints: KeypointSettings = field(default_factory=KeypointSettings)
+    points: PointSettings = field(default_factory=PointSettings)
+    edges: EdgeSettings = field(default_factory=EdgeSettings)
+    oriented_points: OrientedPointSettings = field(default_factory=OrientedPointSettings)
+
+    def __init__(self, **settings) -> None:
+        nested, renamed = nest_flat_keys(settings)
+        self._fill(nested, renamed)
+        for old, new in renamed.items():
+            sec, key = new.split(".")
+            warnings.warn(f"EstimateConfig({old}=...) is deprecated: use {sec}={{{key!r}: ...}} "
+                          f"({new}); flat keywords go in the next release",
+                          DeprecationWarning, stacklevel=2)  # fmt: skip
+
+    def _fill(self, nested: dict, renamed: dict[str, str]) -> None:
+        """Set and check every field from ``nested`` (:func:`nest_flat_keys`); an error about a
+        setting given by its old flat name names that (and the new one in its message)."""
+        try:
+            self.features = nested.get("features", ["sift"])
+            check_fields(self)  # features; the sections check themselves
+            for name, cls in SECTIONS.items():
+                value = nested.get(name)
+                if not isinstance(value, cls):
+                    value = make_section(cls, check_mapping(value, name))
+                setattr(self, name, value)
+        except InputError as exc:
+            old = {v: k for k, v in renamed.items()}.get(exc.field or "")
+            if old is None:
+                raise
+            raise InputError(f"{exc.message} (old flat key, now {exc.field})", field=old) from None
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> EstimateConfig:
         """Load the estimator's keys of a YAML file (the frame loader's :data:`FRAME_KEYS` are
-        skipped); omitted keys keep their defaults.
+        skipped); omitted keys keep their defaults. Old flat keys are read with one
+        :class:`DeprecatedKeyWarning` each, once the whole file is valid.
 
         Raises
         ------
         InputError
             One line naming the file, the key, its value and what was expected: an unknown key
-            (with the nearest valid one), a wrong type or a value out of range.
+            (with the nearest valid one), a wrong type, a value out of range, or one setting
+            written both flat and in its section.
         """
         data = read_mapping(path)
         try:
-            check_keys(data, set(specs(cls)) | set(FRAME_KEYS))
-            return cls(**{k: v for k, v in data.items() if k not in FRAME_KEYS})
+            nested, renamed = nest_flat_keys(
+                {k: v for k, v in data.items() if k not in FRAME_KEYS}, also=FRAME_KEYS
+            )
+            cfg = cls.__new__(cls)
+            cfg._fill(nested, renamed)
         except InputError as exc:
             raise exc.with_file(str(path)) from None
+        if renamed:
+            _warn_flat_keys_in_file(Path(path), renamed)
+        return cfg
 
     def uniform_box(self) -> Box:
         """Translation box of every feature's uniform (wrong-match) component (camera frame)."""
-        return Box(np.asarray(self.box_min, float), np.asarray(self.box_max, float))
+        u = self.uniform
+        return Box(np.asarray(u.box_min, float), np.asarray(u.box_max, float))
 
     def to_dict(self) -> dict:
+        """Plain nested settings (``{"features": [...], "edges": {...}, ...}``)."""
         return asdict(self)
+
+
+def make_section(cls, values: dict):
+    """The section ``cls`` from a mapping of its settings (unknown keys named, with the nearest
+    valid one in this section or in another)."""
+    allowed = specs(cls)
+    for key in values:
+        if key not in allowed:
+            raise _unknown_in_section(key, cls.NAME)
+    return cls(**values)
+
+
+def _unknown_in_section(key, section: str) -> InputError:
+    if not isinstance(key, str):
+        return InputError(f"a setting name must be a string, got {show(key)}",
+                          field=f"{section}.{key}")  # fmt: skip
+    own = {k: k for k in specs(SECTIONS[section])}
+    others = {new.split(".")[1]: new for new in FLAT_KEYS.values()
+              if not new.startswith(f"{section}.")}  # fmt: skip
+    others.update({old: new for old, new in FLAT_KEYS.items() if old not in own})
+    # a key that exists as it is in another section is surely meant there
+    hint = others.get(key) if key not in own else None
+    hint = hint or nearest_key(key, own) or nearest_key(key, others)
+    text = f"; did you mean {hint!r}?" if hint else "; valid keys: see configs/estimate.yaml"
+    return InputError(f"unknown setting{text}", field=f"{section}.{key}")
+
+
+def nest_flat_keys(data: dict, also: tuple[str, ...] = ()) -> tuple[dict, dict[str, str]]:
+    """``data`` (top-level settings) with every old flat key moved into its section.
+
+    Parameters
+    ----------
+    data
+        ``features``, section names (a mapping or a section object each) and old flat keys.
+    also
+        Other top-level keys the file may hold (the frame loader's), named as suggestions.
+
+    Returns
+    -------
+    nested, renamed
+        ``{"features": ..., section: {key: value} or a section object}`` and ``{old flat key:
+        "section.key"}`` for the flat keys found, in the order given.
+
+    Raises
+    ------
+    InputError
+        An unknown top-level key (with the nearest valid name), a section that is not a
+        mapping, or a setting given both flat and in its section.
+    """
+    nested: dict = {}
+    flat = []
+    for key, value in data.items():
+        is_flag = key == "depth_check" and not isinstance(value, dict | DepthCheckSettings | None)
+        if key in SECTIONS and not is_flag:  # (depth_check: true is the old flat boolean)
+            nested[key] = value if isinstance(value, SECTIONS[key]) else dict(
+                check_mapping(value, key))  # fmt: skip
+        elif key == "features":
+            nested[key] = value
+        elif key in FLAT_KEYS:
+            flat.append(key)
+        else:
+            raise _unknown_top_level(key, also)
+    renamed = {}
+    for old in flat:
+        new = FLAT_KEYS[old]
+        sec, key = new.split(".")
+        section = nested.setdefault(sec, {})
+        if not isinstance(section, dict) or key in section:
+            raise InputError(f"given twice, as {old!r} (old flat key) and in {sec}: keep "
+                             f"{new!r} only", field=new)  # fmt: skip
+        section[key] = data[old]
+        renamed[old] = new
+    return nested, renamed
+
+
+def _unknown_top_level(key, also: tuple[str, ...]) -> InputError:
+    if not isinstance(key, str):
+        return InputError(f"a setting name must be a string, got {show(key)}", field=str(key))
+    if key in FLAT_KEYS.values():  # "edges.p_wrong: 0.4" written as one key
+        sec, name = key.split(".")
+        return InputError(f"write it inside its section: {sec}: {{{name}: ...}}", field=key)
+    top = {k: k for k in ("features", *SECTIONS, *also)}
+    short = {new.split(".")[1]: new for new in FLAT_KEYS.values()}
+    hint = nearest_key(key, {**top, **FLAT_KEYS}) or nearest_key(key, short)
+    text = f"; did you mean {hint!r}?" if hint else "; valid keys: see configs/estimate.yaml"
+    return InputError(f"unknown setting{text}", field=key)
+
+
+def _warn_flat_keys_in_file(path: Path, renamed: dict[str, str]) -> None:
+    """One :class:`DeprecatedKeyWarning` line per old flat key of the file ``path``.
+
+    The warning is placed in the file itself (line 0: Python's warning display then prints no
+    source line, so each stays one line; the key's own line is in the message).
+    """
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError):
+        text = ""
+    lines = {}
+    for i, line in enumerate(text.splitlines(), 1):
+        m = re.match(r"^(['\"]?)(\w+)\1\s*:", line)
+        if m and m.group(2) in renamed:
+            lines.setdefault(m.group(2), i)
+    for old, new in renamed.items():
+        where = f" (line {lines[old]})" if old in lines else ""
+        warnings.warn_explicit(
+            f"old flat key {old!r}{where} is now {new!r} (flat keys are read until the next "
+            "release; docs/estimate.md)",
+            DeprecatedKeyWarning, filename=str(path), lineno=0)  # fmt: skip
+
+
+def _flat_property(old: str, new: str) -> property:
+    sec, key = new.split(".")
+
+    def get(self):
+        return getattr(getattr(self, sec), key)
+
+    def put(self, value) -> None:
+        setattr(getattr(self, sec), key, value)
+
+    return property(get, put, doc=f"Old flat name of ``{new}`` (module docstring).")
+
+
+for _old, _new in FLAT_KEYS.items():
+    if not hasattr(EstimateConfig, _old) and _old not in EstimateConfig.__dataclass_fields__:
+        setattr(EstimateConfig, _old, _flat_property(_old, _new))  # depth_check: the section

@@ -232,9 +232,16 @@ def check_keys(keys, allowed, prefix: str = "") -> None:
         if not isinstance(key, str):
             raise InputError(f"a setting name must be a string, got {show(key)}",
                              field=f"{prefix}{key}")  # fmt: skip
-        near = difflib.get_close_matches(key, allowed, n=1, cutoff=0.6)
-        hint = f"; did you mean {near[0]!r}?" if near else f"; valid keys: see {_docs(prefix)}"
+        near = nearest_key(key, {k: k for k in allowed})
+        hint = f"; did you mean {near!r}?" if near else f"; valid keys: see {_docs(prefix)}"
         raise InputError(f"unknown setting{hint}", field=f"{prefix}{key}")
+
+
+def nearest_key(key: str, candidates: dict[str, str]) -> str | None:
+    """The suggestion for the unknown ``key``: ``candidates[c]`` of the candidate name ``c``
+    closest to it (difflib ratio >= 0.6), or None."""
+    near = difflib.get_close_matches(key, sorted(candidates), n=1, cutoff=0.6)
+    return candidates[near[0]] if near else None
 
 
 def _docs(prefix: str) -> str:
