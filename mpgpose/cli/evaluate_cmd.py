@@ -8,6 +8,7 @@ metric fell short of its threshold (a regression, not a user mistake: CI can tel
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -16,77 +17,90 @@ from ._app import app
 
 @app.command("evaluate")
 def evaluate_cmd(
-    out: Path = typer.Argument(..., help="Output folder of `mpgpose estimate` (docs/outputs.md)."),
-    dataset: Path = typer.Option(
-        ...,
-        "--dataset",
-        help="BOP scene or split folder the run was made on (scene_gt.json, "
-        "scene_camera.json, depth/).",
-    ),
-    models: Path = typer.Option(
-        None,
-        "--models",
-        help="BOP models/ folder (obj_XXXXXX.ply in mm + models_info.json); "
-        "default: inferred from summary.json or next to the dataset.",
-    ),
-    baselines: bool = typer.Option(
-        True,
-        "--baselines/--no-baselines",
-        help="Also run OpenCV PnP-RANSAC+LM and 3-D RANSAC (Kabsch)+ICP on the saved matches.",
-    ),
-    samples: int = typer.Option(
-        1000, "--samples", help="Samples per mixture for the highest-density-region thresholds."
-    ),
-    seed: int = typer.Option(0, "--seed", help="Base seed (samples, RANSAC, model points)."),
-    thresholds: Path = typer.Option(
-        None,
-        "--thresholds",
-        help="YAML CI bounds {method: {metric: {max|min, measured, "
-        "comment}}}; exit 1 when one is not met (docs/evaluation.md).",
-    ),
-    out_json: Path = typer.Option(
-        None, "--out-json", help="Full report as JSON (default OUT/evaluation.json)."
-    ),
-    out_csv: Path = typer.Option(
-        None,
-        "--out-csv",
-        help="Per (method, GT instance) rows as CSV (default OUT/evaluation.csv).",
-    ),
-    max_points: int = typer.Option(
-        2000,
-        "--max-points",
-        help="Random model-vertex subset size for MSSD and MSPD (convex "
-        "hull always added); ADD and ADD-S use every vertex.",
-    ),
-    plots: Path = typer.Option(
-        None, "--plots", help="Also write error histograms and the calibration plot (PNG) here."
-    ),
-    min_visib: float = typer.Option(
-        0.1,
-        "--min-visib",
-        help="GT instances less visible than this (visib_fract of "
-        "scene_gt_info.json) are not targets, as in BOP (0.1); 0 counts every instance.",
-    ),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No per-frame progress on stderr."),
+    out: Annotated[
+        Path, typer.Argument(help="Output folder of `mpgpose estimate` (docs/outputs.md).")
+    ],
+    dataset: Annotated[
+        Path,
+        typer.Option(
+            "--dataset",
+            help="BOP scene or split folder the run was made on (scene_gt.json, "
+            "scene_camera.json, depth/).",
+        ),
+    ],
+    models: Annotated[
+        Path | None,
+        typer.Option(
+            "--models",
+            help="BOP models/ folder (obj_XXXXXX.ply in mm + models_info.json); "
+            "default: inferred from summary.json or next to the dataset.",
+        ),
+    ] = None,
+    baselines: Annotated[
+        bool,
+        typer.Option(
+            "--baselines/--no-baselines",
+            help="Also run OpenCV PnP-RANSAC+LM and 3-D RANSAC (Kabsch)+ICP on the saved matches.",
+        ),
+    ] = True,
+    samples: Annotated[
+        int,
+        typer.Option(
+            "--samples", help="Samples per mixture for the highest-density-region thresholds."
+        ),
+    ] = 1000,
+    seed: Annotated[
+        int, typer.Option("--seed", help="Base seed (samples, RANSAC, model points).")
+    ] = 0,
+    thresholds: Annotated[
+        Path | None,
+        typer.Option(
+            "--thresholds",
+            help="YAML CI bounds {method: {metric: {max|min, measured, "
+            "comment}}}; exit 1 when one is not met (docs/evaluation.md).",
+        ),
+    ] = None,
+    out_json: Annotated[
+        Path | None,
+        typer.Option("--out-json", help="Full report as JSON (default OUT/evaluation.json)."),
+    ] = None,
+    out_csv: Annotated[
+        Path | None,
+        typer.Option(
+            "--out-csv", help="Per (method, GT instance) rows as CSV (default OUT/evaluation.csv)."
+        ),
+    ] = None,
+    max_points: Annotated[
+        int,
+        typer.Option(
+            "--max-points",
+            help="Random model-vertex subset size for MSSD and MSPD (convex "
+            "hull always added); ADD and ADD-S use every vertex.",
+        ),
+    ] = 2000,
+    plots: Annotated[
+        Path | None,
+        typer.Option(
+            "--plots", help="Also write error histograms and the calibration plot (PNG) here."
+        ),
+    ] = None,
+    min_visib: Annotated[
+        float,
+        typer.Option(
+            "--min-visib",
+            help="GT instances less visible than this (visib_fract of "
+            "scene_gt_info.json) are not targets, as in BOP (0.1); 0 counts every instance.",
+        ),
+    ] = 0.1,
+    quiet: Annotated[
+        bool, typer.Option("--quiet", "-q", help="No per-frame progress on stderr.")
+    ] = False,
 ) -> None:
     """Score an estimate output against the dataset's ground truth (docs/evaluation.md)."""
-    from ..evaluation.report import (
-        check_thresholds,
-        evaluate_run,
-        load_thresholds,
-        summary_table,
-        thresholds_table,
-        write_csv,
-        write_json,
-    )
-    from ..io.atomic import check_output_folder
+    from ..evaluation.report import evaluate_run, load_thresholds
 
     bounds = load_thresholds(thresholds) if thresholds is not None else None  # fail early
-    json_path, csv_path = out_json or out / "evaluation.json", out_csv or out / "evaluation.csv"
-    for option, folder in (("--out-json", json_path.parent), ("--out-csv", csv_path.parent),
-                           ("--plots", plots)):  # fmt: skip
-        if folder is not None:  # every output location is checked before the evaluation
-            check_output_folder(folder, option)
+    json_path, csv_path = _check_outputs(out, out_json, out_csv, plots)
     log = None if quiet else (lambda s: typer.echo(s, err=True))
     report = evaluate_run(
         out,
@@ -99,6 +113,37 @@ def evaluate_cmd(
         min_visib=min_visib,
         log=log,
     )
+    failed = write_report(report, json_path, csv_path, plots, bounds, thresholds)
+    if failed:
+        raise typer.Exit(code=1)
+
+
+def _check_outputs(out: Path, out_json: Path | None, out_csv: Path | None, plots: Path | None):
+    """The JSON and CSV paths (defaults under ``out``); every output folder checked up front."""
+    from ..io.atomic import check_output_folder
+
+    json_path, csv_path = out_json or out / "evaluation.json", out_csv or out / "evaluation.csv"
+    for option, folder in (("--out-json", json_path.parent), ("--out-csv", csv_path.parent),
+                           ("--plots", plots)):  # fmt: skip
+        if folder is not None:  # every output location is checked before the evaluation
+            check_output_folder(folder, option)
+    return json_path, csv_path
+
+
+def write_report(report: dict, json_path: Path, csv_path: Path, plots: Path | None,
+                 bounds: dict | None, thresholds: Path | None) -> bool:  # fmt: skip
+    """Check the bounds, write the report's JSON, CSV and plots, print the tables.
+
+    Returns True when some threshold of ``bounds`` (read from the file ``thresholds``) is not met.
+    """
+    from ..evaluation.report import (
+        check_thresholds,
+        summary_table,
+        thresholds_table,
+        write_csv,
+        write_json,
+    )
+
     checks = None
     if bounds is not None:
         checks = check_thresholds(report, bounds, file=str(thresholds))
@@ -110,10 +155,12 @@ def evaluate_cmd(
 
         plot_evaluation(report, plots)
     typer.echo(summary_table(report))
-    if checks is not None:
-        failed = [c for c in checks if not c["ok"]]
-        if failed:
-            typer.echo(f"\n{len(failed)} of {len(checks)} thresholds not met:")
-            typer.echo(thresholds_table(failed))
-            raise typer.Exit(code=1)
-        typer.echo(f"\nall {len(checks)} thresholds met")
+    if checks is None:
+        return False
+    failed = [c for c in checks if not c["ok"]]
+    if failed:
+        typer.echo(f"\n{len(failed)} of {len(checks)} thresholds not met:")
+        typer.echo(thresholds_table(failed))
+        return True
+    typer.echo(f"\nall {len(checks)} thresholds met")
+    return False

@@ -14,11 +14,13 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
 from ..errors import InputError
 from ._app import app
+from .options import out_option
 
 _METHOD_RE = re.compile(r"^[A-Za-z0-9+-]+$")
 _NAME_RE = re.compile(r"^[A-Za-z0-9]+$")
@@ -86,26 +88,54 @@ def bop_results_text(run_dir: str | Path, top_k: int = 1) -> str:
 
 @app.command("export-bop")
 def export_bop_cmd(
-    run_dir: Path = typer.Argument(
-        ..., help="Output folder of `mpgpose estimate` (results.csv; frames/ for --top-k).",
-        metavar="RUN_DIR", show_default=False),
-    method: str = typer.Option(
-        ..., "--method", metavar="NAME",
-        help="Method name for BOP: letters, digits, '-', '+' (no '_')."),
-    dataset: str = typer.Option(
-        ..., "--dataset", metavar="NAME",
-        help="BOP dataset name, e.g. lmo, ycbv, tless (no '_' or '-')."),
-    split: str = typer.Option(
-        ..., "--split", metavar="NAME",
-        help="BOP split, e.g. test, or SPLIT-TYPE such as test-primesense."),
-    out: Path = typer.Option(
-        None, "-o", "--out", metavar="DIR", show_default=False,
-        help="Folder to write METHOD_DATASET-SPLIT.csv into (default RUN_DIR)."),
-    top_k: int = typer.Option(
-        1, "--top-k", metavar="K", help="Rows per object and image: its K heaviest modes, each "
-        "scored by its posterior mass (needs frames/*/obj_*.mixture.json). 1: results.csv's "
-        "rows."),
-) -> None:  # fmt: skip
+    run_dir: Annotated[
+        Path,
+        typer.Argument(
+            help="Output folder of `mpgpose estimate` (results.csv; frames/ for --top-k).",
+            metavar="RUN_DIR",
+            show_default=False,
+        ),
+    ],
+    method: Annotated[
+        str,
+        typer.Option(
+            "--method",
+            metavar="NAME",
+            help="Method name for BOP: letters, digits, '-', '+' (no '_').",
+        ),
+    ],
+    dataset: Annotated[
+        str,
+        typer.Option(
+            "--dataset",
+            metavar="NAME",
+            help="BOP dataset name, e.g. lmo, ycbv, tless (no '_' or '-').",
+        ),
+    ],
+    split: Annotated[
+        str,
+        typer.Option(
+            "--split",
+            metavar="NAME",
+            help="BOP split, e.g. test, or SPLIT-TYPE such as test-primesense.",
+        ),
+    ],
+    out: Annotated[
+        Path | None,
+        out_option(
+            "Folder to write METHOD_DATASET-SPLIT.csv into (default RUN_DIR).", metavar="DIR"
+        ),
+    ] = None,
+    top_k: Annotated[
+        int,
+        typer.Option(
+            "--top-k",
+            metavar="K",
+            help="Rows per object and image: its K heaviest modes, each scored by its posterior "
+            "mass (needs frames/*/obj_*.mixture.json). 1: results.csv's rows.",
+        ),
+    ] = 1,
+) -> None:
     """Write a run's BOP results as METHOD_DATASET-SPLIT.csv, the name BOP's scripts need.
 
     Rows: scene_id,im_id,obj_id,score,R,t,time (R row-major, t in mm, time per image), those of
