@@ -364,11 +364,53 @@ def test_every_command_and_option_has_help(runs):
     group = typer.main.get_command(app)
     for name in ("fuse", "compose", "sample", "density", "reduce", "info"):
         assert name in res.stdout
-        cmd = group.commands[name]
-        assert cmd.help and cmd.help.strip()
-        for p in cmd.params:
-            assert getattr(p, "help", None), (name, p.name)
         _ok(run_inproc(d, [name, "--help"]))
+    for name, cmd in group.commands.items():  # every command, not only the engine's
+        assert (cmd.help or "").strip(), name
+        for p in cmd.params:
+            assert (getattr(p, "help", None) or "").strip(), (name, p.name)
+
+
+# ---------------------------------------------------------------------- one CLI convention
+# Modules another change converts to the convention (issue 13); drop a name once it is done.
+_PENDING = {"depth_cmd.py", "teach_cmd.py"}
+_PENDING_COMMANDS = {"depth", "teach"}
+CLI_DIR = Path(__file__).resolve().parents[1] / "mpgpose" / "cli"
+
+
+def test_cli_options_are_annotated():
+    """Options are declared as ``Annotated[T, typer.Option(...)]`` (typer's recommended form),
+    never as an old-style default ``x: T = typer.Option(default, ...)``."""
+    import ast
+
+    for path in sorted(CLI_DIR.glob("*.py")):
+        if path.name in _PENDING:
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for fn in ast.walk(tree):
+            if not isinstance(fn, ast.FunctionDef):
+                continue
+            for d in [*fn.args.defaults, *fn.args.kw_defaults]:
+                is_typer = (isinstance(d, ast.Call) and isinstance(d.func, ast.Attribute)
+                            and d.func.attr in ("Option", "Argument"))  # fmt: skip
+                assert not is_typer, f"{path.name}:{d.lineno} {fn.name}: old-style typer default"
+
+
+def test_every_writing_command_names_its_output_dash_o_out():
+    """Each command that writes takes its output as -o/--out; old spellings are hidden."""
+    import typer.main
+
+    from mpgpose.cli.main import app
+
+    reads_only = {"info", "evaluate"}  # evaluate writes into its RUN folder (--out-json/-csv)
+    for name, cmd in typer.main.get_command(app).commands.items():
+        if name in reads_only or name in _PENDING_COMMANDS:
+            continue
+        outs = [p for p in cmd.params if "--out" in getattr(p, "opts", [])]
+        assert len(outs) == 1 and set(outs[0].opts) == {"-o", "--out"}, name
+        for p in cmd.params:
+            if p is not outs[0] and "--output" in getattr(p, "opts", []):
+                assert p.hidden, (name, p.opts)
 
 
 @pytest.mark.parametrize(
