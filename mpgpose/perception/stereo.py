@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 
 from ..errors import InputError
+from .stereo_confidence import cost_peak_ratio, fill_holes, local_range
 
 _MODES = {
     "sgbm": cv2.STEREO_SGBM_MODE_SGBM,
@@ -98,6 +99,22 @@ class StereoConfig:
         0 keeps SGBM's parabola sub-pixel values. Default 2.
     refine_radius
         Half side of the refinement window (px): ``(2r+1)²``. Default 3.
+    edge_gain
+        Weight of the local disparity spread (``max - min`` over 5 x 5 valid pixels, px) in
+        ``sigma_d``: gross errors cluster at depth edges. Default 0.1.
+    ambiguity_gain, ambiguity_ratio
+        Cost-curve confidence: with ``rho`` the peak ratio of a truncated-SAD cost curve
+        (:func:`~mpgpose.perception.stereo_confidence.cost_peak_ratio`: best competing cost /
+        cost at the chosen disparity), ``sigma_d`` gets ``ambiguity_gain * max(0,
+        ambiguity_ratio - rho)`` px. ``ambiguity_gain = 0`` skips the cost curve (saves a pass
+        over the search range). Defaults 1.0 and 1.5.
+    fill_holes
+        Fill the pixels left invalid (occlusions, failed left-right check, left border) along
+        rows from the background side (:func:`~mpgpose.perception.stereo_confidence.fill_holes`)
+        and give them a large ``sigma_d``. Default True.
+    fill_sd, fill_sd_gain
+        ``sigma_d`` of a filled pixel: ``sqrt(fill_sd² + (fill_sd_gain * distance)²)`` px, with
+        the distance (px) to the valid pixel it was filled from. Defaults 4.0 and 0.3.
     """
 
     min_disparity: int = 0
@@ -119,6 +136,12 @@ class StereoConfig:
     pad_border: bool = True
     refine_iterations: int = 2
     refine_radius: int = 3
+    edge_gain: float = 0.1
+    ambiguity_gain: float = 1.0
+    ambiguity_ratio: float = 1.5
+    fill_holes: bool = True
+    fill_sd: float = 4.0
+    fill_sd_gain: float = 0.3
 
     def __post_init__(self) -> None:
         def bad(name: str, msg: str) -> None:
@@ -147,6 +170,13 @@ class StereoConfig:
             bad("refine_iterations", f"must be >= 0, got {self.refine_iterations}")
         if self.refine_radius < 1:
             bad("refine_radius", f"must be >= 1, got {self.refine_radius}")
+        for name in ("edge_gain", "ambiguity_gain", "fill_sd_gain"):
+            if not (getattr(self, name) >= 0):
+                bad(name, f"must be >= 0, got {getattr(self, name)}")
+        if not (self.ambiguity_ratio >= 1):
+            bad("ambiguity_ratio", f"must be >= 1, got {self.ambiguity_ratio}")
+        if not (self.fill_sd > 0):
+            bad("fill_sd", f"must be > 0 px, got {self.fill_sd}")
 
     @classmethod
     def field_names(cls) -> set[str]:
@@ -216,12 +246,15 @@ class StereoDepth:
         Disparity (px), NaN where invalid.
     disparity_sd
         Standard deviation of ``disparity`` (px), NaN where invalid.
+    filled
+        (H, W) bool, True where the value is a hole fill (large sd), not a match.
     """
 
     depth: np.ndarray
     depth_sd: np.ndarray
     disparity: np.ndarray
     disparity_sd: np.ndarray
+    filled: np.ndarray | None = None
 
 
 # ---------------------------------------------------------------------- helpers
@@ -352,10 +385,31 @@ def refine_disparity(
 
 
 # ---------------------------------------------------------------------- public API
-def compute_disparity(
+class DisparityResult(NamedTuple):
+    """Result of :func:`disparity_with_confidence` (all (H, W), rectified left image).
+
+    Attributes
+    ----------
+    disparity
+        float32 disparity (px), NaN where invalid.
+    disparity_sd
+        float32 standard deviation (px), NaN where invalid.
+    filled
+        bool: True where the value is a hole fill (occlusion, left border, failed match)
+        rather than a match; its sd is then ``fill_sd`` growing with the distance to the
+        valid pixel it came from.
+    """
+
+    disparity: np.ndarray
+    disparity_sd: np.ndarray
+    filled: np.ndarray
+
+
+def disparity_with_confidence(
     left: np.ndarray, right: np.ndarray, cfg: StereoConfig | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Disparity of a rectified pair by semi-global matching, with its standard deviation.
+) -> DisparityResult:
+    """Disparity of a rectified pair (SGBM, left-right check, refinement, hole filling) with its
+    per-pixel standard deviation and the mask of filled pixels.
 
     Parameters
     ----------
@@ -367,13 +421,14 @@ def compute_disparity(
 
     Returns
     -------
-    disparity
-        (H, W) float32 disparity of the left image (px, 1/16 px steps), NaN where invalid
-        (outside the search range, not unique, speckle, failed left-right check).
-    disparity_sd
-        (H, W) float32 standard deviation (px): ``sqrt(sigma_d^2 + (lr_gain * |d - d_R|)^2)``
-        with the left-right disagreement ``|d - d_R|`` (0 when ``lr_check`` is off), NaN where
-        invalid.
+    DisparityResult
+        For a matched pixel ::
+
+            sigma_d² = sigma_d0² + (lr_gain |d - d_R|)² + (edge_gain * spread)²
+                       + (ambiguity_gain * max(0, ambiguity_ratio - rho))²
+
+        (left-right disagreement, 5 x 5 disparity spread, cost-curve peak ratio ``rho``); for
+        a filled one ``sigma_d² = fill_sd² + (fill_sd_gain * distance)²``.
     """
     cfg = cfg or StereoConfig()
     L = _to_matcher_input(left, cfg.color, "left")
@@ -390,9 +445,36 @@ def compute_disparity(
             d[~(diff <= cfg.lr_max_diff)] = np.nan
     if cfg.refine_iterations:
         d = refine_disparity(L, R, d, cfg.refine_iterations, cfg.refine_radius)
-    sd = np.sqrt(np.float32(cfg.sigma_d) ** 2 + (np.float32(cfg.lr_gain) * diff) ** 2)
-    sd = np.where(np.isfinite(d), sd, np.nan).astype(np.float32)
-    return d, sd
+    var = np.float32(cfg.sigma_d) ** 2 + (np.float32(cfg.lr_gain) * diff) ** 2
+    if cfg.edge_gain:
+        var = var + (np.float32(cfg.edge_gain) * local_range(d)) ** 2
+    if cfg.ambiguity_gain:
+        rho = cost_peak_ratio(L, R, d, cfg.min_disparity, cfg.num_disparities)
+        amb = np.maximum(np.float32(cfg.ambiguity_ratio) - rho, 0)
+        var = var + (np.float32(cfg.ambiguity_gain) * amb) ** 2
+    sd = np.where(np.isfinite(d), np.sqrt(var), np.nan).astype(np.float32)
+    filled = np.zeros(d.shape, bool)
+    if cfg.fill_holes:
+        df, dist = fill_holes(d)
+        filled = ~np.isfinite(d) & np.isfinite(df)
+        hi = cfg.min_disparity + cfg.num_disparities - 1
+        d = np.clip(df, cfg.min_disparity, hi).astype(np.float32)
+        fsd = np.sqrt(np.float32(cfg.fill_sd) ** 2 + (np.float32(cfg.fill_sd_gain) * dist) ** 2)
+        sd = np.where(filled, fsd, sd).astype(np.float32)
+    return DisparityResult(d, sd, filled)
+
+
+def compute_disparity(
+    left: np.ndarray, right: np.ndarray, cfg: StereoConfig | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Disparity and its standard deviation, ``(H, W)`` float32 px, NaN where invalid.
+
+    :func:`disparity_with_confidence` without the ``filled`` mask (see there for the model);
+    with ``cfg.fill_holes`` off, invalid pixels are those outside the search range, not unique,
+    speckles or failing the left-right check.
+    """
+    r = disparity_with_confidence(left, right, cfg)
+    return r.disparity, r.disparity_sd
 
 
 def disparity_to_depth(
@@ -530,12 +612,13 @@ def stereo_depth(
     """
     cfg = cfg or StereoConfig()
     K = np.asarray(K, np.float64).reshape(3, 3)
-    disp, disp_sd = compute_disparity(left, right, cfg)
+    disp, disp_sd, filled = disparity_with_confidence(left, right, cfg)
     z, z_sd = disparity_to_depth(disp, float(K[0, 0]), float(baseline), disp_sd, doffs)
     bad = ~np.isfinite(z)
     disp[bad] = np.nan
     disp_sd[bad] = np.nan
-    return StereoDepth(depth=z, depth_sd=z_sd, disparity=disp, disparity_sd=disp_sd)
+    return StereoDepth(depth=z, depth_sd=z_sd, disparity=disp, disparity_sd=disp_sd,
+                       filled=filled & ~bad)  # fmt: skip
 
 
 def evaluate_disparity(
