@@ -77,7 +77,7 @@ def _header(datasets, model, config, res, grid, argv) -> list[str]:
     if held is not None:
         lines.append(f"Leave-one-scene-out mean log density: {held['before']['log_density']:.2f} "
                      f"-> {held['after']['log_density']:.2f}")  # fmt: skip
-    lines += ["Coverage (GT inside the a-highest-density region; before = base config, after =",
+    lines += ["Coverage (GT inside the alpha-highest-density region; before = base config, after =",
               "this file; per scene: fitted on the other scenes):"]  # fmt: skip
     return lines
 
