@@ -409,13 +409,15 @@ def _unknown_in_section(key, section: str) -> InputError:
     if not isinstance(key, str):
         return InputError(f"a setting name must be a string, got {show(key)}",
                           field=f"{section}.{key}")  # fmt: skip
-    own = {k: k for k in specs(SECTIONS[section])}
-    others = {new.split(".")[1]: new for new in FLAT_KEYS.values()
-              if not new.startswith(f"{section}.")}  # fmt: skip
-    others.update({old: new for old, new in FLAT_KEYS.items() if old not in own})
-    # a key that exists as it is in another section is surely meant there
-    hint = others.get(key) if key not in own else None
-    hint = hint or nearest_key(key, own) or nearest_key(key, others)
+    own, others = {}, {}  # candidate name -> suggestion: this section's plain keys first
+    for old, new in FLAT_KEYS.items():
+        sec, name = new.split(".")
+        if sec == section:
+            own.update({name: name, old: name})
+        else:
+            others.update({name: new, old: new})
+    # a key that is exactly another (or an old) name is surely meant there
+    hint = own.get(key) or others.get(key) or nearest_key(key, own) or nearest_key(key, others)
     text = f"; did you mean {hint!r}?" if hint else "; valid keys: see configs/estimate.yaml"
     return InputError(f"unknown setting{text}", field=f"{section}.{key}")
 
