@@ -236,7 +236,9 @@ def test_calibrate_command_writes_an_overlay_estimate_reads(tmp_path, capfd):
         warnings.simplefilter("error")  # the current spelling: no deprecation warning
         cfg = EstimateConfig.from_yaml(out)
     assert 1.0 < cfg.shared_error_rot_deg < 10.0 and 0.003 < cfg.shared_error_trans_m < 0.03
-    rows = {r["label"]: r for r in json.loads((tmp_path / "r.json").read_text())["rows"]}
+    doc = json.loads((tmp_path / "r.json").read_text())
+    rows = {r["label"]: r for r in doc["rows"]}
+    assert len(doc["held_out"]) == 6 and {h["scene"] for h in doc["held_out"]} == {"0/0", "0/1"}
     assert set(rows) == {"0/0", "0/1", "held-out (all)", "in-sample"}
     assert rows["held-out (all)"]["after"]["coverage"][1] > rows["held-out (all)"]["before"][
         "coverage"][1]  # fmt: skip

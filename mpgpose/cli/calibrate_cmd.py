@@ -165,7 +165,8 @@ def calibrate_cmd(
     write_text_atomic(out, cal.overlay_text(base_map, res, header))
     if report is not None:
         doc = {"settings": res.settings, "rows": res.rows, "grid_totals": res.totals,
-               "levels": list(res.levels), "n_instances": len(insts)}  # fmt: skip
+               "levels": list(res.levels), "n_instances": len(insts),
+               "held_out": res.held_out}  # fmt: skip
         write_text_atomic(report, json.dumps(doc, indent=1, default=str) + "\n")
     typer.echo(cal.format_table(res))
     typer.echo("fitted: " + ", ".join(f"{k} {v}" for k, v in res.settings.items()))

@@ -537,8 +537,11 @@ class Result:
         ``n``, ``before`` and ``after`` (``coverage`` per level, mean ``log_density``), and the
         ``settings`` fitted without that scene.
     levels : tuple
-    totals : dict
-        Grid point (dict) -> fitted total log density on every instance.
+    totals : list of dict
+        Each grid point's values and its fitted total ``log_density`` on every instance.
+    held_out : list of dict
+        Per held-out instance (leave-one-scene-out): ``scene, im_id, obj_id`` and, before and
+        after, ``inside`` (per level) and ``log_density``.
     """
 
     cfg: EstimateConfig
@@ -546,6 +549,7 @@ class Result:
     rows: list
     levels: tuple
     totals: list
+    held_out: list = field(default_factory=list)
 
 
 def fitted_settings(cfg: EstimateConfig, grid: Grid) -> dict:
@@ -608,7 +612,22 @@ def calibrate(
     a = _scores(instances, tables, point, cfg, levels, n_samples, seed, idx)
     rows.append(_row("in-sample", idx, b, a, fitted_settings(cfg, grid)))
     tot = [{**dict(zip(grid.keys, p, strict=True)), "log_density": v} for p, v in totals.items()]
-    return Result(cfg, fitted_settings(cfg, grid), rows, tuple(levels), tot)
+    res = Result(cfg, fitted_settings(cfg, grid), rows, tuple(levels), tot)
+    if rows:
+        res.held_out = _per_instance(instances, np.concatenate(pooled[0]), cat, cat_a)
+    return res
+
+
+def _per_instance(instances, idx, before, after) -> list[dict]:
+    out = []
+    for j, i in enumerate(idx):
+        inst = instances[i]
+        out.append({"scene": inst.scene, "im_id": int(inst.im_id), "obj_id": int(inst.obj_id),
+                    "before": {"inside": before[0][j].tolist(),
+                               "log_density": float(before[1][j])},
+                    "after": {"inside": after[0][j].tolist(),
+                              "log_density": float(after[1][j])}})  # fmt: skip
+    return out
 
 
 def format_table(res: Result) -> str:
