@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import typer
 
 from ..errors import InputError
 from ._app import app
-from .teach_cmd import load_yaml_config
+from .options import out_option
 
 MM = 1000.0
 
@@ -97,183 +98,258 @@ def _to_png(x_m: np.ndarray, scale: float) -> tuple[np.ndarray, int]:
     return out, int(over.sum())
 
 
+# ---------------------------------------------------------------------- parse / validate
+def stereo_config(config: Path | None, cli: dict):
+    """The :class:`~mpgpose.perception.stereo.StereoConfig`: defaults < ``config`` < options.
+
+    ``config`` is a YAML file holding a ``stereo:`` mapping (or the settings at top level, as
+    before); every key and value is checked strictly (:mod:`mpgpose.pipeline.schema`: unknown
+    key with the nearest valid one, type, then the matcher's ranges). ``cli`` maps field names
+    to option values (None = not given). An error is one :class:`InputError` naming the file
+    and key (or the option) and the value.
+    """
+    from ..perception.stereo import StereoConfig
+    from ..pipeline.schema import check_keys, check_mapping, check_value, read_mapping, specs
+
+    typed = specs(StereoConfig)
+    d, prefix = {}, ""
+    if config is not None:
+        data = read_mapping(config)
+        try:
+            if "stereo" in data:
+                d, prefix = check_mapping(data["stereo"], "stereo"), "stereo."
+            else:
+                d = data
+            check_keys(d, typed, prefix=prefix)
+            d = {k: check_value(v, typed[k].typ, typed[k].rule, prefix + k) for k, v in d.items()}
+        except InputError as exc:
+            raise exc.with_file(str(config)) from None
+    given = {k: v for k, v in cli.items() if v is not None}
+    try:
+        return StereoConfig(**{**d, **given})
+    except InputError as exc:
+        if exc.field in given or config is None:
+            fld = f"--{exc.field.replace('_', '-')}" if exc.field else None
+            raise InputError(exc.message, field=fld) from None
+        raise InputError(exc.message, file=str(config), field=prefix + exc.field) from None
+
+
+def _pair_jobs(left, right, camera, im_id) -> list:
+    """Single pair mode: one ``(im_id, left, right, camera dict)`` job."""
+    for name, v in (("--left", left), ("--right", right), ("--camera", camera)):
+        if v is None:
+            raise InputError("single pair mode needs --left, --right and --camera", field=name)
+    if im_id and len(im_id) > 1:
+        raise InputError("single pair mode writes one image id", field="--im-id")
+    return [(im_id[0] if im_id else 0, left, right, load_stereo_camera(camera))]
+
+
+def _scene_jobs(scene_dir: Path | None, im_id) -> list:
+    """Scene mode: one job per image id of ``scene_dir/scene_camera.json`` (or ``im_id``)."""
+    from ..io.bop import image_path, read_scene_camera
+
+    if scene_dir is None:
+        raise InputError("need SCENE_DIR or --left/--right/--camera", field="SCENE_DIR")
+    if not scene_dir.is_dir():
+        raise InputError("scene folder not found", file=str(scene_dir))
+    cam_path = scene_dir / "scene_camera.json"
+    cams = read_scene_camera(cam_path)
+    jobs = []
+    for i in list(im_id) if im_id else sorted(cams):
+        if i not in cams:
+            raise InputError(f"no entry for image {i}", file=str(cam_path), field=str(i))
+        c = cams[i]
+        if c.baseline is None or not c.baseline > 0:
+            raise InputError("missing or non-positive baseline (mm): not a stereo scene",
+                             file=str(cam_path), field=f"{i}.baseline")  # fmt: skip
+        cam = {"K": c.K, "baseline": c.baseline, "doffs": 0.0}
+        jobs.append((i, image_path(scene_dir, "left", i), image_path(scene_dir, "right", i), cam))
+    if not jobs:
+        raise InputError("no images to process", file=str(scene_dir))
+    return jobs
+
+
+def depth_jobs(scene_dir, left, right, camera, im_id) -> list:
+    """All ``(im_id, left path, right path, camera dict)`` jobs, every image checked (readable,
+    left and right of one size) before anything is written."""
+    if any(x is not None for x in (left, right, camera)):
+        if scene_dir is not None:
+            raise InputError("give either SCENE_DIR or --left/--right/--camera, not both",
+                             field="SCENE_DIR")  # fmt: skip
+        jobs = _pair_jobs(left, right, camera, im_id)
+    else:
+        jobs = _scene_jobs(scene_dir, im_id)
+    for _i, lp, rp, _cam in jobs:
+        a, b = _read_image(lp), _read_image(rp)
+        if a.shape != b.shape:
+            raise InputError(f"size {b.shape[1]}x{b.shape[0]} differs from the left image's "
+                             f"{a.shape[1]}x{a.shape[0]}", file=str(rp))  # fmt: skip
+    return jobs
+
+
+# ---------------------------------------------------------------------- library calls
+def depth_pair(i: int, lp: Path, rp: Path, cam: dict, cfg, alpha: float, depth_scale: float,
+               npy: bool, out: Path):  # fmt: skip
+    """Match one pair and write its files; return ``(CameraInfo, n valid, n px, n overflow,
+    median depth or None)``."""
+    from ..io.atomic import write_bytes_atomic
+    from ..io.bop import CameraInfo
+    from ..perception.stereo import rectify_pair, stereo_depth
+
+    L, R = _read_image(lp), _read_image(rp)
+    extra = {"depth_sd_scale": float(depth_scale)}
+    if "calib" in cam:
+        rect = rectify_pair(L, R, cam["calib"], alpha=alpha)
+        L, R = rect.left, rect.right
+        K, B, doffs = rect.K_rect, rect.baseline, 0.0
+        extra["R_rect_left"] = [float(x) for x in rect.R_rect_left.reshape(-1)]
+    else:
+        K, B, doffs = cam["K"], cam["baseline"], cam["doffs"]
+        if doffs:
+            extra["doffs"] = float(doffs)
+    res = stereo_depth(L, R, K, B, cfg, doffs=doffs)
+    dpng, over = _to_png(res.depth, depth_scale)
+    ok = dpng > 0
+    spng, _ = _to_png(np.where(ok, res.depth_sd, np.nan), depth_scale)
+    name = f"{i:06d}"
+    write_bytes_atomic(out / "depth" / f"{name}.png", _png_bytes(dpng))
+    write_bytes_atomic(out / "depth_sd" / f"{name}.png", _png_bytes(spng))
+    filled = (ok & res.filled).astype(np.uint8) * 255
+    write_bytes_atomic(out / "filled" / f"{name}.png", _png_bytes(filled))
+    disp = np.where(ok, res.disparity, np.nan).astype(np.float32)
+    write_bytes_atomic(out / "disparity" / f"{name}.npy", _npy_bytes(disp))
+    if npy:
+        for sub, a in (("depth", res.depth), ("depth_sd", res.depth_sd)):
+            arr = np.where(ok, a, np.nan).astype(np.float32)
+            write_bytes_atomic(out / sub / f"{name}.npy", _npy_bytes(arr))
+    info = CameraInfo(K=np.asarray(K, np.float64), depth_scale=float(depth_scale),
+                      baseline=float(B), extra=extra)  # fmt: skip
+    zmed = float(np.median(res.depth[ok])) if ok.any() else None
+    return info, int(ok.sum()), dpng.size, over, zmed
+
+
 # ---------------------------------------------------------------------- command
+_OUT_HELP = ("Output folder: depth/ and depth_sd/ (uint16 PNG), filled/ (uint8 PNG, 255 where the "
+             "depth is a hole fill with a large sd), disparity/ (.npy, float32 px, NaN invalid), "
+             "scene_camera.json (K, depth_scale, depth_sd_scale, baseline).")  # fmt: skip
+
+
 @app.command("depth")
 def depth_cmd(
-    scene_dir: Path = typer.Argument(
-        None, help="BOP stereo scene: left/, right/ (rectified) and scene_camera.json with cam_K "
-        "and baseline (mm). Omit when using --left/--right/--camera."),
-    out: Path = typer.Option(
-        ..., "--out", help="Output folder: depth/ and depth_sd/ (uint16 PNG), disparity/ (.npy, "
-        "float32 px, NaN invalid), scene_camera.json (K, depth_scale, depth_sd_scale, baseline)."),
-    im_id: list[int] = typer.Option(
-        None, "--im-id", help="Process only these image ids (repeatable; default all in "
-        "scene_camera.json). In pair mode: the id to write (default 0)."),
-    left: Path = typer.Option(None, "--left", help="Single pair mode: left image."),
-    right: Path = typer.Option(None, "--right", help="Single pair mode: right image."),
-    camera: Path = typer.Option(
-        None, "--camera", help="Single pair mode: JSON/YAML with cam_K + baseline (mm) [+ doffs "
+    out: Annotated[Path, out_option(_OUT_HELP)],
+    scene_dir: Annotated[Path | None, typer.Argument(
+        help="BOP stereo scene: left/, right/ (rectified) and scene_camera.json with cam_K "
+        "and baseline (mm). Omit when using --left/--right/--camera.")] = None,
+    im_id: Annotated[list[int] | None, typer.Option(
+        "--im-id", help="Process only these image ids (repeatable; default all in "
+        "scene_camera.json). In pair mode: the id to write (default 0).")] = None,
+    left: Annotated[Path | None, typer.Option("--left", help="Single pair mode: left image.")
+                    ] = None,
+    right: Annotated[Path | None, typer.Option("--right", help="Single pair mode: right image.")
+                     ] = None,
+    camera: Annotated[Path | None, typer.Option(
+        "--camera", help="Single pair mode: JSON/YAML with cam_K + baseline (mm) [+ doffs "
         "px] for a rectified pair, or K1, D1, K2, D2, R, T (mm; p_right = R p_left + T) for a raw "
-        "pair (rectified first); or a Middlebury calib.txt."),
-    config: Path = typer.Option(
-        None, "--config", help="YAML with matcher parameters (configs/stereo.yaml lists all, with "
-        "the defaults); command-line options override it."),
-    min_disparity: int = typer.Option(
-        None, "--min-disparity", help="Smallest disparity searched, px (default 0)."),
-    num_disparities: int = typer.Option(
-        None, "--num-disparities", help="Disparities searched, multiple of 16 (default 128)."),
-    block_size: int = typer.Option(None, "--block-size", help="Odd block size, px (default 5)."),
-    p1: float = typer.Option(None, "--p1", help="SGM 1-px step penalty factor (default 8)."),
-    p2: float = typer.Option(None, "--p2", help="SGM larger-step penalty factor (default 32)."),
-    disp12_max_diff: int = typer.Option(
-        None, "--disp12-max-diff", help="OpenCV integer left-right check, px; -1 off (default 1)."),
-    uniqueness_ratio: int = typer.Option(
-        None, "--uniqueness-ratio", help="Uniqueness margin, percent (default 10)."),
-    speckle_window_size: int = typer.Option(
-        None, "--speckle-window-size", help="Largest speckle blob removed, px; 0 off (default "
-        "100)."),
-    speckle_range: int = typer.Option(
-        None, "--speckle-range", help="Disparity variation inside a speckle, px (default 2)."),
-    pre_filter_cap: int = typer.Option(
-        None, "--pre-filter-cap", help="Prefilter clip (default 63)."),
-    mode: str = typer.Option(
-        None, "--mode", help="SGBM mode: sgbm, hh, sgbm3way, hh4 (default sgbm)."),
-    color: bool = typer.Option(
-        None, "--color/--gray", help="Match on colour or grey (default grey)."),
-    lr_check: bool = typer.Option(
-        None, "--lr-check/--no-lr-check", help="Explicit sub-pixel left-right check (default on)."),
-    lr_max_diff: float = typer.Option(
-        None, "--lr-max-diff", help="Largest left-right disagreement kept, px (default 1)."),
-    sigma_d: float = typer.Option(
-        None, "--sigma-d", help="Disparity sd floor, px (default 0.25)."),
-    lr_gain: float = typer.Option(
-        None, "--lr-gain", help="Weight of the left-right disagreement in the disparity sd "
-        "(default 1)."),
-    pad_border: bool = typer.Option(
-        None, "--pad-border/--no-pad-border", help="Pad by the search range so border columns "
-        "get disparities too (default on)."),
-    refine_iterations: int = typer.Option(
-        None, "--refine-iterations", help="Gauss-Newton sub-pixel refinement steps after SGBM, "
-        "0 off (default 2)."),
-    refine_radius: int = typer.Option(
-        None, "--refine-radius", help="Refinement window half side, px (default 3)."),
-    alpha: float = typer.Option(
-        0.0, "--alpha", help="Raw pairs: rectification free scaling, 0 = valid pixels only, 1 = "
-        "all pixels."),
-    depth_scale: float = typer.Option(
-        0.1, "--depth-scale", help="depth_mm = PNG value * depth_scale (also for depth_sd/); "
-        "0.1 covers 0-6.5 m. Depths beyond the range are written as 0 (missing)."),
-    npy: bool = typer.Option(
-        False, "--npy/--no-npy", help="Also write depth/ and depth_sd/ as float32 .npy (m, NaN "
-        "invalid)."),
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+        "pair (rectified first); or a Middlebury calib.txt.")] = None,
+    config: Annotated[Path | None, typer.Option(
+        "--config", help="YAML with matcher parameters under stereo: (configs/stereo.yaml lists "
+        "them, with the defaults; checked strictly); command-line options override it.")] = None,
+    min_disparity: Annotated[int | None, typer.Option(
+        "--min-disparity", help="Smallest disparity searched, px (default 0).")] = None,
+    num_disparities: Annotated[int | None, typer.Option(
+        "--num-disparities", help="Disparities searched, multiple of 16 (default 128).")] = None,
+    block_size: Annotated[int | None, typer.Option(
+        "--block-size", help="Odd block size, px (default 5).")] = None,
+    p1: Annotated[float | None, typer.Option(
+        "--p1", help="SGM 1-px step penalty factor (default 8).")] = None,
+    p2: Annotated[float | None, typer.Option(
+        "--p2", help="SGM larger-step penalty factor (default 32).")] = None,
+    disp12_max_diff: Annotated[int | None, typer.Option(
+        "--disp12-max-diff", help="OpenCV integer left-right check, px; -1 off (default 1).")
+                               ] = None,
+    uniqueness_ratio: Annotated[int | None, typer.Option(
+        "--uniqueness-ratio", help="Uniqueness margin, percent (default 10).")] = None,
+    speckle_window_size: Annotated[int | None, typer.Option(
+        "--speckle-window-size", help="Largest speckle blob removed, px; 0 off (default 100).")
+                                   ] = None,
+    speckle_range: Annotated[int | None, typer.Option(
+        "--speckle-range", help="Disparity variation inside a speckle, px (default 2).")] = None,
+    pre_filter_cap: Annotated[int | None, typer.Option(
+        "--pre-filter-cap", help="Prefilter clip (default 63).")] = None,
+    mode: Annotated[str | None, typer.Option(
+        "--mode", help="SGBM mode: sgbm, hh, sgbm3way, hh4 (default sgbm).")] = None,
+    color: Annotated[bool | None, typer.Option(
+        "--color/--gray", help="Match on colour or grey (default grey).")] = None,
+    lr_check: Annotated[bool | None, typer.Option(
+        "--lr-check/--no-lr-check", help="Explicit sub-pixel left-right check (default on).")
+                        ] = None,
+    lr_max_diff: Annotated[float | None, typer.Option(
+        "--lr-max-diff", help="Largest left-right disagreement kept, px (default 1).")] = None,
+    sigma_d: Annotated[float | None, typer.Option(
+        "--sigma-d", help="Disparity sd floor, px (default 0.25).")] = None,
+    lr_gain: Annotated[float | None, typer.Option(
+        "--lr-gain", help="Weight of the left-right disagreement in the disparity sd (default "
+        "1).")] = None,
+    pad_border: Annotated[bool | None, typer.Option(
+        "--pad-border/--no-pad-border", help="Pad by the search range so border columns get "
+        "disparities too (default on).")] = None,
+    refine_iterations: Annotated[int | None, typer.Option(
+        "--refine-iterations", help="Gauss-Newton sub-pixel refinement steps after SGBM, 0 off "
+        "(default 2).")] = None,
+    refine_radius: Annotated[int | None, typer.Option(
+        "--refine-radius", help="Refinement window half side, px (default 3).")] = None,
+    edge_gain: Annotated[float | None, typer.Option(
+        "--edge-gain", help="Weight of the 5x5 disparity spread (depth edges) in the disparity "
+        "sd (default 0.1).")] = None,
+    ambiguity_gain: Annotated[float | None, typer.Option(
+        "--ambiguity-gain", help="Cost-curve confidence: sd += gain * max(0, ratio - peak "
+        "ratio), px; 0 off (default 1).")] = None,
+    ambiguity_ratio: Annotated[float | None, typer.Option(
+        "--ambiguity-ratio", help="Peak ratio below which a match counts as ambiguous (default "
+        "1.5).")] = None,
+    fill_holes: Annotated[bool | None, typer.Option(
+        "--fill-holes/--no-fill-holes", help="Fill occlusions and failed matches from the "
+        "background side, with a large sd (default on).")] = None,
+    fill_sd: Annotated[float | None, typer.Option(
+        "--fill-sd", help="Disparity sd of a filled pixel next to its source, px (default 4).")
+                       ] = None,
+    fill_sd_gain: Annotated[float | None, typer.Option(
+        "--fill-sd-gain", help="Growth of a filled pixel's sd per px of distance to its source "
+        "(default 0.3).")] = None,
+    alpha: Annotated[float, typer.Option(
+        "--alpha", help="Raw pairs: rectification free scaling, 0 = valid pixels only, 1 = all "
+        "pixels.")] = 0.0,
+    depth_scale: Annotated[float, typer.Option(
+        "--depth-scale", help="depth_mm = PNG value * depth_scale (also for depth_sd/); 0.1 "
+        "covers 0-6.5 m. Depths beyond the range are written as 0 (missing).")] = 0.1,
+    npy: Annotated[bool, typer.Option(
+        "--npy/--no-npy", help="Also write depth/ and depth_sd/ as float32 .npy (m, NaN "
+        "invalid).")] = False,
+    progress: Annotated[bool, typer.Option(
+        "--progress/--no-progress", help="Show a progress bar.")] = True,
 ) -> None:  # fmt: skip
-    """Stereo depth with per-pixel uncertainty (SGBM, left-right check, sigma_z = z^2 sigma_d/fB).
+    """Stereo depth with per-pixel uncertainty (SGBM, left-right check, hole filling, sigma_z =
+    z^2 sigma_d / fB).
 
     Depth is along the optical axis of the rectified left camera. Every input is checked before
     anything is written; each output file is written atomically.
     """
     from tqdm import tqdm
 
-    from ..io.atomic import write_bytes_atomic
-    from ..io.bop import CameraInfo, image_path, read_scene_camera, write_scene_camera
-    from ..perception.stereo import StereoConfig, rectify_pair, stereo_depth
+    from ..io.bop import write_scene_camera
+    from ..perception.stereo import StereoConfig
 
-    allowed = StereoConfig.field_names()
-    cfgd = load_yaml_config(config, allowed, "stereo")
-    loc = dict(locals())
-    cfgd.update({k: loc[k] for k in allowed if loc.get(k) is not None})
-    try:
-        cfg = StereoConfig(**cfgd)
-    except TypeError as exc:
-        raise InputError(str(exc), file=None if config is None else str(config)) from exc
-    except InputError as exc:
-        fld = f"--{exc.field.replace('_', '-')}" if exc.field else None
-        raise InputError(exc.message, file=None if config is None else str(config),
-                         field=fld) from exc  # fmt: skip
+    loc = locals()
+    cfg = stereo_config(config, {k: loc[k] for k in StereoConfig.field_names()})
     if not (depth_scale > 0):
         raise InputError(f"must be > 0, got {depth_scale}", field="--depth-scale")
-
-    pair_mode = any(x is not None for x in (left, right, camera))
-    jobs = []  # (im_id, left path, right path, camera dict)
-    if pair_mode:
-        if scene_dir is not None:
-            raise InputError("give either SCENE_DIR or --left/--right/--camera, not both",
-                             field="SCENE_DIR")  # fmt: skip
-        for name, v in (("--left", left), ("--right", right), ("--camera", camera)):
-            if v is None:
-                raise InputError("single pair mode needs --left, --right and --camera",
-                                 field=name)  # fmt: skip
-        if im_id and len(im_id) > 1:
-            raise InputError("single pair mode writes one image id", field="--im-id")
-        cam = load_stereo_camera(camera)
-        jobs.append((im_id[0] if im_id else 0, left, right, cam))
-    else:
-        if scene_dir is None:
-            raise InputError("need SCENE_DIR or --left/--right/--camera", field="SCENE_DIR")
-        if not scene_dir.is_dir():
-            raise InputError("scene folder not found", file=str(scene_dir))
-        cam_path = scene_dir / "scene_camera.json"
-        cams = read_scene_camera(cam_path)
-        ids = list(im_id) if im_id else sorted(cams)
-        for i in ids:
-            if i not in cams:
-                raise InputError(f"no entry for image {i}", file=str(cam_path), field=str(i))
-            c = cams[i]
-            if c.baseline is None or not c.baseline > 0:
-                raise InputError("missing or non-positive baseline (mm): not a stereo scene",
-                                 file=str(cam_path), field=f"{i}.baseline")  # fmt: skip
-            cam = {"K": c.K, "baseline": c.baseline, "doffs": 0.0}
-            jobs.append((i, image_path(scene_dir, "left", i), image_path(scene_dir, "right", i),
-                         cam))  # fmt: skip
-    if not jobs:
-        raise InputError("no images to process", file=str(scene_dir))
-    # validate every input before writing anything
-    for _i, lp, rp, _cam in jobs:
-        a, b = _read_image(lp), _read_image(rp)
-        if a.shape != b.shape:
-            raise InputError(f"size {b.shape[1]}x{b.shape[0]} differs from the left image's "
-                             f"{a.shape[1]}x{a.shape[0]}", file=str(rp))  # fmt: skip
-
-    out_cams: dict[int, CameraInfo] = {}
-    n_valid = n_total = n_over = 0
-    z_med = []
+    jobs = depth_jobs(scene_dir, left, right, camera, im_id)
+    out_cams, n_valid, n_total, n_over, z_med = {}, 0, 0, 0, []
     for i, lp, rp, cam in tqdm(jobs, desc="depth", unit="pair", disable=not progress):
-        L, R = _read_image(lp), _read_image(rp)
-        extra = {"depth_sd_scale": float(depth_scale)}
-        if "calib" in cam:
-            rp_ = rectify_pair(L, R, cam["calib"], alpha=alpha)
-            L, R = rp_.left, rp_.right
-            K, B, doffs = rp_.K_rect, rp_.baseline, 0.0
-            extra["R_rect_left"] = [float(x) for x in rp_.R_rect_left.reshape(-1)]
-        else:
-            K, B, doffs = cam["K"], cam["baseline"], cam["doffs"]
-            if doffs:
-                extra["doffs"] = float(doffs)
-        res = stereo_depth(L, R, K, B, cfg, doffs=doffs)
-        dpng, over = _to_png(res.depth, depth_scale)
-        spng, _ = _to_png(np.where(dpng > 0, res.depth_sd, np.nan), depth_scale)
-        disp = np.where(dpng > 0, res.disparity, np.nan).astype(np.float32)
-        write_bytes_atomic(out / "depth" / f"{i:06d}.png", _png_bytes(dpng))
-        write_bytes_atomic(out / "depth_sd" / f"{i:06d}.png", _png_bytes(spng))
-        write_bytes_atomic(out / "disparity" / f"{i:06d}.npy", _npy_bytes(disp))
-        if npy:
-            ok = dpng > 0
-            write_bytes_atomic(
-                out / "depth" / f"{i:06d}.npy",
-                _npy_bytes(np.where(ok, res.depth, np.nan).astype(np.float32)),
-            )
-            write_bytes_atomic(
-                out / "depth_sd" / f"{i:06d}.npy",
-                _npy_bytes(np.where(ok, res.depth_sd, np.nan).astype(np.float32)),
-            )
-        out_cams[i] = CameraInfo(K=np.asarray(K, np.float64), depth_scale=float(depth_scale),
-                                 baseline=float(B), extra=extra)  # fmt: skip
-        n_valid += int((dpng > 0).sum())
-        n_total += dpng.size
-        n_over += over
-        if (dpng > 0).any():
-            z_med.append(float(np.median(res.depth[dpng > 0])))
+        info, nv, nt, over, zm = depth_pair(i, lp, rp, cam, cfg, alpha, depth_scale, npy, out)
+        out_cams[i] = info
+        n_valid, n_total, n_over = n_valid + nv, n_total + nt, n_over + over
+        z_med += [] if zm is None else [zm]
     write_scene_camera(out / "scene_camera.json", out_cams)
     if n_over:
         typer.echo(f"warning: {n_over} pixels deeper than {65535 * depth_scale / MM:.2f} m were "
