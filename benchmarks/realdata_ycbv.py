@@ -1,0 +1,285 @@
+"""Real-data benchmark: YCB-V train_real (6 frames, 26 instances) and LM-O, GT visible boxes.
+
+Run: ``.venv/bin/python benchmarks/realdata_ycbv.py [--work out/bench_ycbv] [--variants op,sift_op]
+[--datasets ycbv,lmo] [--force]`` (needs ``../shared/realdata``; output also written to
+``benchmarks/realdata_ycbv_latest.txt``). Finished runs in WORK are reused (``estimate``
+resumes); ``--force`` recomputes them.
+
+A **variant** is a configuration overlay for ``mpgpose estimate --config`` plus how its models
+are taught (``mpgpose teach MODELS --views 0 --no-edges`` always: the meshes carry no texture, so
+renders give SIFT nothing):
+
+- ``op``: ``features: [oriented_points]``; no data from the frames (the issue's 10/26 baseline).
+- ``sift_op``: ``features: [sift, oriented_points]`` with SIFT taught from the real frames of the
+  *other* scenes (``teach --images``), leave-one-scene-out: scene ``s`` is estimated with models
+  taught from the scenes ``!= s``. A scene is one video, so its frames 1 and 20 (near-duplicates
+  at 30 fps) are always held out together. LM-O has no other real frame of its objects: there
+  ``sift_op`` has no taught SIFT and is not run.
+- ``op_nostore``: ``op`` with models taught ``--no-shape-features``: every estimate process
+  builds the shape features from the meshes (the time before they were stored).
+- ``sift_op_insample``: ``sift_op`` taught from *all* frames, the estimated ones included: an
+  upper bound of what taught SIFT can add, not a result (not run by default).
+
+For each dataset and variant: ``mpgpose estimate SCENE --model MODELS --gt-boxes --config C``,
+``mpgpose evaluate OUT --dataset SCENE --models MODELS --seed 0 --min-visib 0``, and a
+per-object table: rotation error (symmetry-aware), translation error, MSSD / diameter, within
+0.1 d, GT inside the posterior's 90 % highest-density region (coverage, `mpgpose evaluate`),
+seconds per object (the frame's time / its objects); summary lines (recall, coverage).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from bench_common import ROOT, cli
+
+REAL = ROOT.parent / "shared" / "realdata"
+YCBV = REAL / "ycbv_train_real"
+LMO = REAL / "lmo_test_000002_im000003"
+YCBV_SCENES = ["000000", "000001", "000002"]
+NAMES = {
+    "ycbv": {1: "master_chef_can", 2: "cracker_box", 3: "sugar_box", 5: "mustard_bottle",
+             7: "pudding_box", 8: "gelatin_box", 9: "potted_meat_can", 10: "banana",
+             14: "mug", 16: "wood_block", 18: "large_marker", 21: "foam_brick"},
+    "lmo": {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox", 11: "glue",
+            12: "holepuncher"},
+}  # fmt: skip
+#: name -> (estimate overlay, which real frames SIFT is taught from: none | other | all,
+#: shape features stored with the taught model)
+VARIANTS = {
+    "op": ("features: [oriented_points]\n", "none", True),
+    "op_nostore": ("features: [oriented_points]\n", "none", False),
+    "sift_op": ("features: [sift, oriented_points]\n", "other", True),
+    "sift_op_insample": ("features: [sift, oriented_points]\n", "all", True),
+}
+TEACH_ARGS = ("--views", 0, "--no-edges", "--no-progress")
+
+
+def scene_objects(scene: Path) -> list[int]:
+    """Object ids of a BOP scene's ``scene_gt.json`` (sorted, unique)."""
+    gt = json.loads((scene / "scene_gt.json").read_text())
+    return sorted({int(g["obj_id"]) for im in gt.values() for g in im})
+
+
+def teach(models: Path, src: Path, objs: list[int], images: list[Path], store: bool) -> Path:
+    """``models`` with links to ``src``'s meshes of ``objs``, taught from ``images`` (once);
+    ``store``: with shape features."""
+    if all((models / "taught" / f"obj_{o:06d}" / "features.json").is_file() for o in objs):
+        return models
+    models.mkdir(parents=True, exist_ok=True)
+    for o in objs:
+        link = models / f"obj_{o:06d}.ply"
+        if not link.exists():
+            link.symlink_to(src / f"obj_{o:06d}.ply")
+    shutil.copy(src / "models_info.json", models)
+    ids = [a for o in objs for a in ("--obj-id", o)]
+    imgs = [a for d in images for a in ("--images", d)]
+    extra = () if store else ("--no-shape-features",)
+    cli("teach", models, *ids, *imgs, *TEACH_ARGS, *extra, quiet=True)
+    return models
+
+
+def run_one(work: Path, variant: str, scene: Path, models: Path, force: bool) -> Path:
+    """Estimate + evaluate ``scene`` with ``models`` under ``variant``; the output folder."""
+    cfg = work / f"{variant}.yaml"
+    cfg.write_text(VARIANTS[variant][0])
+    out = work / "runs" / variant / models.name / scene.name
+    if force:
+        shutil.rmtree(out, ignore_errors=True)
+    if not (out / "evaluation.csv").is_file() or force:
+        cli("estimate", scene, "--model", models, "--gt-boxes", "--out", out, "--config", cfg,
+            "--no-progress", quiet=True)  # fmt: skip
+        cli("evaluate", out, "--dataset", scene, "--models", models, "--seed", 0,
+            "--min-visib", 0, "--quiet", quiet=True)  # fmt: skip
+    return out
+
+
+def runs_for(work: Path, variant: str, dataset: str, force: bool) -> list[Path]:
+    """The estimate outputs of one variant on one dataset (one per held-out scene)."""
+    _, mode, store = VARIANTS[variant]
+    suffix = "" if store else "_nostore"
+    if dataset == "lmo":
+        scene = LMO / "test" / "000002"
+        models = teach(work / "models" / f"lmo_op{suffix}", LMO / "models", scene_objects(scene),
+                       [], store)  # fmt: skip
+        return [run_one(work, variant, scene, models, force)]
+    outs = []
+    for s in YCBV_SCENES:
+        scene = YCBV / "train_real" / s
+        others = [YCBV / "train_real" / o for o in YCBV_SCENES if o != s]
+        images = {"none": [], "other": others, "all": [scene, *others]}[mode]
+        name = {"none": "ycbv_op", "other": f"ycbv_without_{s}", "all": "ycbv_all"}[mode] + suffix
+        # every object of the dataset in one folder when the teaching does not depend on s
+        objs = scene_objects(scene) if mode == "other" else sorted(NAMES["ycbv"])
+        models = teach(work / "models" / name, YCBV / "models", objs, images, store)
+        outs.append(run_one(work, variant, scene, models, force))
+    return outs
+
+
+def error_rotations(out: Path, scene: Path) -> dict[tuple[int, int, int], str]:
+    """(scene_id, im_id, obj_id) -> the mode's rotation error as ``angle° about axis``.
+
+    ``R_gt^T R_est`` in the object frame (no symmetry applied): a shape twin shows as ~180°
+    (or 90°) about one of the object's axes.
+    """
+    import numpy as np
+
+    gt = json.loads((scene / "scene_gt.json").read_text())
+    res = {}
+    with open(out / "results.csv", newline="") as fh:
+        for r in csv.DictReader(fh):
+            im, o = int(r["im_id"]), int(r["obj_id"])
+            g = next((g for g in gt.get(str(im), []) if int(g["obj_id"]) == o), None)
+            if g is None:
+                continue
+            Rg = np.array(g["cam_R_m2c"], float).reshape(3, 3)
+            Re = np.array(r["R"].split(), float).reshape(3, 3)
+            D = Rg.T @ Re
+            ang = np.degrees(np.arccos(np.clip((np.trace(D) - 1) / 2, -1, 1)))
+            w, V = np.linalg.eigh(D + D.T)  # the axis: eigenvector of eigenvalue 2
+            ax = V[:, np.argmax(w)]
+            ax = ax * np.sign(ax[np.argmax(np.abs(ax))])
+            res[(int(r["scene_id"]), im, o)] = f"{ang:.0f}° ({ax[0]:.2f}, {ax[1]:.2f}, {ax[2]:.2f})"
+    return res
+
+
+def _f(r: dict, k: str, fmt: str) -> str:
+    v = r.get(k)
+    return "-" if v in (None, "", "nan") else format(float(v), fmt)
+
+
+def table(outs: list[Path], dataset: str, variant: str) -> tuple[list[str], dict]:
+    """Markdown rows (mpgpose only) and the counts over ``outs``' evaluation.csv."""
+    lines = ["| scene/im | obj | rot err (sym) deg | t err mm | MSSD/d | < 0.1 d | in 90 % | "
+             "s/obj | R_gt^T R_est (obj axis) |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    n = ok = cov = n_cov = 0
+    per_obj: dict[int, list[int]] = {}
+    stored = set()
+    for out in outs:
+        fp = json.loads((out / "fingerprint.json").read_text())
+        errs = error_rotations(out, Path(fp["input"]["dataset"]))
+        stored.add(any(k.endswith("shape_features.npz") for k in fp["models"]))
+        with open(out / "evaluation.csv", newline="") as fh:
+            rows = [r for r in csv.DictReader(fh) if r["method"] == "mpgpose"]
+        per_im: dict[tuple[int, int], int] = {}
+        for r in rows:  # time_s is the whole image's: shared by its objects
+            per_im[(int(r["scene_id"]), int(r["im_id"]))] = (
+                per_im.get((int(r["scene_id"]), int(r["im_id"])), 0) + 1
+            )
+        for r in sorted(rows, key=lambda r: (int(r["im_id"]), int(r["obj_id"]))):
+            o, key = int(r["obj_id"]), (int(r["scene_id"]), int(r["im_id"]))
+            n += 1
+            est = int(r["estimated"])
+            good = est and int(r["correct_mssd_0.1d"])
+            inside = r.get("hdr_90") in ("True", "true", "1")
+            ok += bool(good)
+            cov += inside
+            n_cov += r.get("hdr_90") not in (None, "")
+            per_obj.setdefault(o, [0, 0])[0] += bool(good)
+            per_obj[o][1] += 1
+            t, k = float(r["time_s"] or "nan"), per_im[key]
+            md = float(r["mssd_mm"]) / float(r["diameter_mm"]) if est else float("nan")
+            lines.append(
+                f"| {key[0]}/{key[1]} | {o} {NAMES[dataset].get(o, '')} | "
+                f"{_f(r, 'rot_err_sym_deg', '.1f')} | {_f(r, 'trans_err_mm', '.1f')} | "
+                f"{md:.3f} | {'yes' if good else 'no'} | {'yes' if inside else 'no'} | "
+                f"{t / max(k, 1):.2f} | {errs.get((*key, o), '-')} |"
+            )
+    return lines, {"n": n, "recall": ok, "coverage": cov, "n_mixtures": n_cov,
+                   "per_obj": per_obj, "stored": stored}  # fmt: skip
+
+
+def shape_feature_timing(models: Path, objs: list[int]) -> list[str]:
+    """Seconds to build each object's shape features from the mesh vs. to load the stored file,
+    in this one process (the ratio is what holds on a loaded machine)."""
+    sys.path.insert(0, str(ROOT))
+    from mpgpose.objects import shape_features as sfm
+    from mpgpose.objects.model import load_model
+
+    lines = ["| obj | build s | load s | ratio |", "|---|---|---|---|"]
+    tb = tl = 0.0
+    for o in objs:
+        m = load_model(models, obj_id=o)
+        d, digest = float(m.info.diameter), sfm.mesh_digest(m.mesh)
+        t0 = time.perf_counter()
+        sfm.build_shape_features(m.mesh, d, sfm.DEFAULT_PARAMS)
+        t1 = time.perf_counter()
+        got = sfm.load_shape_features(m.taught_dir / sfm.FILE_NAME, sfm.DEFAULT_PARAMS, d, digest)
+        t2 = time.perf_counter()
+        assert got is not None, f"no matching stored shape features for object {o}"
+        tb, tl = tb + t1 - t0, tl + t2 - t1
+        lines.append(f"| {o} | {t1 - t0:.2f} | {t2 - t1:.3f} | {(t1 - t0) / (t2 - t1):.0f} |")
+    return lines + [f"| all | {tb:.2f} | {tl:.3f} | {tb / tl:.0f} |"]
+
+
+def report(work: Path, variants: list[str], datasets: list[str], force: bool) -> list[str]:
+    """The benchmark's text: one section per (dataset, variant), then the summary lines."""
+    text, summary = [], []
+    for ds in datasets:
+        for v in variants:
+            if ds == "lmo" and VARIANTS[v][1] != "none":
+                summary.append(f"{ds:5s} {v:17s} not run (no other real frames of these objects)")
+                continue
+            t0 = time.perf_counter()
+            outs = runs_for(work, v, ds, force)
+            lines, c = table(outs, ds, v)
+            n = max(c["n"], 1)
+            line = (f"{ds:5s} {v:17s} recall {c['recall']}/{c['n']} ({c['recall'] / n:.2f}), "
+                    f"coverage (GT in 90 %) {c['coverage']}/{c['n']} "
+                    f"({c['coverage'] / n:.2f})")  # fmt: skip
+            summary.append(line)
+            by_obj = ", ".join(f"{o}: {a}/{b}" for o, (a, b) in sorted(c["per_obj"].items()))
+            st = {frozenset([True]): "yes", frozenset([False]): "no"}.get(
+                frozenset(c["stored"]), "some runs"
+            )
+            line += f"; shape features stored: {st}"
+            text += [f"### {ds}, variant {v}: {VARIANTS[v][0].strip()!r}, SIFT taught from "
+                     f"{VARIANTS[v][1]} real frames ({time.perf_counter() - t0:.0f} s incl. "
+                     "teaching)", "", *lines, "", line, f"per object (within 0.1 d): {by_obj}",
+                     ""]  # fmt: skip
+    if "lmo" in datasets:
+        objs = scene_objects(LMO / "test" / "000002")
+        text += ["### Shape features of the LM-O models: built from the mesh vs. loaded from "
+                 "shape_features.npz (one process)", "",
+                 *shape_feature_timing(work / "models" / "lmo_op", objs), ""]  # fmt: skip
+    return text + ["## Summary", "", *summary]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", type=Path, default=ROOT / "out" / "bench_ycbv")
+    ap.add_argument("--variants", default="op,sift_op")
+    ap.add_argument("--datasets", default="ycbv,lmo")
+    ap.add_argument("--force", action="store_true", help="recompute finished runs")
+    args = ap.parse_args()
+    if not YCBV.is_dir() or not LMO.is_dir():
+        sys.exit(f"{YCBV} or {LMO} is absent")
+    variants, datasets = args.variants.split(","), args.datasets.split(",")
+    for v in variants:
+        if v not in VARIANTS:
+            sys.exit(f"unknown variant {v!r} (have {sorted(VARIANTS)})")
+    args.work.mkdir(parents=True, exist_ok=True)
+    head = [f"# Real frames, --gt-boxes ({time.strftime('%Y-%m-%d')}, {os.cpu_count()} cores, "
+            f"load average {os.getloadavg()[0]:.1f} at the start)", "",
+            "Commands (WORK = " + str(args.work) + "; MODELS = WORK/models/<name>, links to "
+            "the dataset's meshes):",
+            "  mpgpose teach MODELS --obj-id ... --views 0 --no-edges [--images SCENE ...]",
+            "  mpgpose estimate SCENE --model MODELS --gt-boxes --out OUT --config "
+            "WORK/VARIANT.yaml",
+            "  mpgpose evaluate OUT --dataset SCENE --models MODELS --seed 0 --min-visib 0",
+            ""]  # fmt: skip
+    body = "\n".join(head + report(args.work, variants, datasets, args.force))
+    print(body)
+    (ROOT / "benchmarks" / "realdata_ycbv_latest.txt").write_text(body + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
