@@ -18,7 +18,8 @@ import pytest
 from mpgpose.cli.main import main
 from mpgpose.evaluation import metrics as M
 from mpgpose.evaluation.baselines import sample_surface
-from mpgpose.evaluation.report import evaluate_run, load_thresholds
+from mpgpose.evaluation.report import evaluate_run
+from mpgpose.evaluation.report_output import load_thresholds
 from mpgpose.geometry import from_chart, matrix_to_quat, quat_to_matrix
 from mpgpose.io.bop import read_scene_camera, read_scene_gt
 from mpgpose.io.dataset import object_stem

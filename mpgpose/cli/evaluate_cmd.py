@@ -97,7 +97,8 @@ def evaluate_cmd(
     ] = False,
 ) -> None:
     """Score an estimate output against the dataset's ground truth (docs/evaluation.md)."""
-    from ..evaluation.report import evaluate_run, load_thresholds
+    from ..evaluation.report import evaluate_run
+    from ..evaluation.report_output import load_thresholds
 
     bounds = load_thresholds(thresholds) if thresholds is not None else None  # fail early
     json_path, csv_path = _check_outputs(out, out_json, out_csv, plots)
@@ -136,7 +137,7 @@ def write_report(report: dict, json_path: Path, csv_path: Path, plots: Path | No
 
     Returns True when some threshold of ``bounds`` (read from the file ``thresholds``) is not met.
     """
-    from ..evaluation.report import (
+    from ..evaluation.report_output import (
         check_thresholds,
         summary_table,
         thresholds_table,

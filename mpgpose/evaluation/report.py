@@ -15,12 +15,13 @@ estimated (the objects named in ``status.json`` or by a mixture file / results r
 without an estimate has NaN errors and counts as wrong in every recall (BOP convention). With
 several instances of one object in a frame, the estimate is assigned to the instance with the
 smallest MSSD.
+
+This module computes the report; :mod:`.report_output` writes it (JSON, CSV), prints its tables
+and checks it against CI thresholds.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 from dataclasses import dataclass
@@ -30,7 +31,6 @@ import numpy as np
 
 from ..errors import InputError
 from ..geometry import matrix_to_quat, quat_to_matrix
-from ..io.atomic import write_text_atomic
 from ..io.bop import (
     image_path,
     read_depth,
@@ -299,6 +299,230 @@ def _check_run_matches_dataset(frames, run_objs: set, scenes: dict, dataset: Pat
     )
 
 
+@dataclass
+class _Scene:
+    """One dataset scene's files, read once: cameras, GT, GT info and the image width (px)."""
+
+    path: Path
+    cams: dict
+    gt: dict
+    info: dict
+    width: float
+
+    @classmethod
+    def read(cls, sdir: Path) -> _Scene:
+        cams = read_scene_camera(sdir / "scene_camera.json")
+        gt = read_scene_gt(sdir / "scene_gt.json")
+        info_path = sdir / "scene_gt_info.json"
+        info = read_scene_gt_info(info_path) if info_path.is_file() else {}
+        first = cams[min(cams)].K if cams else np.eye(3)
+        return cls(sdir, cams, gt, info, _image_width(sdir, first))
+
+
+@dataclass
+class _Frame:
+    """One frame under evaluation: its scene, intrinsics and (loaded on first use) depth."""
+
+    sid: int
+    iid: int
+    scene: _Scene
+    K: np.ndarray
+    mspd_scale: float
+    _depth: np.ndarray | None = None
+    _depth_loaded: bool = False
+
+    def depth(self) -> np.ndarray | None:
+        """The frame's depth image (metres), ``None`` without one; read once, when needed."""
+        if not self._depth_loaded:
+            self._depth_loaded = True
+            dp = image_path(self.scene.path, "depth", self.iid)
+            if dp.is_file():
+                self._depth = read_depth(dp, self.scene.cams[self.iid].depth_scale)
+        return self._depth
+
+    def targets(self, oid: int, min_visib: float) -> list[tuple[int, object]]:
+        """``[(index in scene_gt, GtPose)]`` of object ``oid`` visible at least ``min_visib``."""
+        visib = [float(e.get("visib_fract", 1.0)) for e in self.scene.info.get(self.iid, [])]
+        return [(gi, g) for gi, g in enumerate(self.scene.gt[self.iid]) if g.obj_id == oid
+                and (gi >= len(visib) or visib[gi] >= min_visib)]  # fmt: skip
+
+
+@dataclass
+class _Evaluation:
+    """The settings of one :func:`evaluate_run` and what it reads once (models, results.csv)."""
+
+    out: Path
+    results: dict
+    objects: list[int]
+    models: dict[int, _Model]
+    methods: list[str]
+    n_samples: int
+    seed: int
+    min_visib: float
+
+
+def _run_objects(out: Path, frames, status_objs: set[int], results: dict) -> set[int]:
+    """Objects the run estimated: named in status.json, results.csv or by a mixture file."""
+    run_objs = set(status_objs) | {k[2] for k in results}
+    for sid, iid, _ in frames:
+        fd = object_stem(out, sid, iid, 0).parent
+        if fd.is_dir():
+            for p in fd.glob("obj_*.mixture.json"):
+                run_objs.add(int(p.name[4:10]))
+    if not run_objs:
+        raise InputError(
+            "the run names no objects (status.json objects, mixtures, results.csv)", file=str(out)
+        )
+    return run_objs
+
+
+def _read_run(out: Path, dataset: Path, models, n_samples: int):
+    """Check and read what an evaluation needs before scoring anything.
+
+    Returns ``(frames, results, objects, scenes, models_dir)``: the run's frames
+    ``[(scene_id, im_id, status)]``, its results.csv rows, the sorted object ids, the dataset's
+    scene folders ``{scene_id: path}`` and the models folder.
+    """
+    if not out.is_dir():
+        raise InputError("estimate output folder not found", file=str(out))
+    if n_samples < 10:
+        raise InputError(f"need at least 10 samples, got {n_samples}", field="--samples")
+    frames, status_objs = _frames_of_run(out)
+    if not frames:
+        raise InputError(
+            "no frames to evaluate (status.json lists none, no done.json found)", file=str(out)
+        )
+    results = read_results_csv(out / RESULTS_CSV) if (out / RESULTS_CSV).is_file() else {}
+    run_objs = _run_objects(out, frames, status_objs, results)
+    scenes = {s.scene_id: s.path for s in list_scenes(dataset)}
+    _check_run_matches_dataset(frames, run_objs, scenes, dataset)
+    models_dir = Path(models) if models is not None else infer_models_dir(out, dataset)
+    if models_dir is None:
+        raise InputError(
+            "cannot infer the models folder from the dataset or summary.json: pass --models",
+            file=str(dataset),
+        )
+    return frames, results, sorted(run_objs), scenes, models_dir
+
+
+def _frame(sid: int, iid: int, scenes: dict, cache: dict, dataset: Path) -> _Frame:
+    """The frame ``(sid, iid)``; an InputError when the dataset lacks its scene, GT or camera."""
+    if sid not in scenes:
+        raise InputError(
+            f"scene {sid} of the run is not in the dataset (have {sorted(scenes)})",
+            file=str(dataset),
+        )
+    if sid not in cache:
+        cache[sid] = _Scene.read(scenes[sid])
+    sc = cache[sid]
+    if iid not in sc.gt or iid not in sc.cams:
+        raise InputError(
+            f"image {iid} of the run has no ground truth / camera",
+            file=str(sc.path / "scene_gt.json"),
+            field=str(iid),
+        )
+    return _Frame(sid, iid, sc, sc.cams[iid].K, 640.0 / sc.width)
+
+
+def _mpgpose_estimate(ev: _Evaluation, key: tuple[int, int, int], mix) -> tuple:
+    """``(R, t, extra)``: results.csv's pose of ``key`` or else the mixture's chosen mode
+    (``None, None`` for neither), and the row's times (results.csv, mixture meta timings)."""
+    R = t = None
+    extra: dict = {"features_s": math.nan, "reasoning_s": math.nan, "time_s": math.nan}
+    if key in ev.results:
+        _, R, t, tm = ev.results[key]
+        extra["time_s"] = tm
+    elif mix is not None:
+        mode = _mixture_mode(mix)
+        if mode is not None:
+            R, t = mode
+    if mix is not None:
+        tim = mix.meta.get("timings", {}) if isinstance(mix.meta, dict) else {}
+        if isinstance(tim, dict):
+            for k in ("features_s", "reasoning_s"):
+                v = tim.get(k)
+                if isinstance(v, int | float):
+                    extra[k] = float(v)
+    return R, t, extra
+
+
+def _score_uncertainty(ev: _Evaluation, fr: _Frame, oid: int, mix, gts, rows) -> list:
+    """Add NLL, GT log density, HDR mass and coverage flags of ``mix`` to ``rows`` (one per GT
+    instance, in place); the HDR inside flags (n_levels,) of each row."""
+    mdl = ev.models[oid]
+    q_gt = np.stack([matrix_to_quat(g.R_cam_obj) for _, g in gts])
+    t_gt = np.stack([g.t_cam_obj for _, g in gts])
+    rng = np.random.default_rng([ev.seed, fr.sid, fr.iid, oid, 0])
+    Rs, ts = (mdl.R_sym, mdl.t_sym) if mdl.has_symmetry else (None, None)
+    inside, ld, _, mass = hdr_coverage(mix, q_gt, t_gt, NOMINAL_LEVELS, ev.n_samples, rng, Rs, ts)
+    nl = nll(mix, q_gt, t_gt, Rs, ts)
+    for j, r in enumerate(rows):
+        r["nll"] = float(nl[j])
+        r["log_density_gt"] = float(ld[j])
+        r["hdr_mass_gt"] = float(mass[j])
+        for lev in COVERAGE_LEVELS:
+            r[f"hdr_{round(lev * 100)}"] = bool(
+                inside[j, int(np.argmin(np.abs(NOMINAL_LEVELS - lev)))]
+            )
+    return [inside[j] for j in range(len(rows))]
+
+
+def _mpgpose_rows(ev: _Evaluation, fr: _Frame, oid: int, gts) -> tuple[list[dict], list]:
+    """The ``mpgpose`` rows of object ``oid`` in frame ``fr`` and their HDR inside flags."""
+    stem = object_stem(ev.out, fr.sid, fr.iid, oid)
+    mp = Path(str(stem) + ".mixture.json")
+    mix = load_mixture(mp) if mp.is_file() else None
+    R, t, extra = _mpgpose_estimate(ev, (fr.sid, fr.iid, oid), mix)
+    rows = _assign("mpgpose", fr.sid, fr.iid, oid, gts, ev.models[oid], fr.K, fr.mspd_scale,
+                   R, t, extra)  # fmt: skip
+    inside = [] if mix is None else _score_uncertainty(ev, fr, oid, mix, gts, rows)
+    return rows, inside
+
+
+def _baseline_rows(ev: _Evaluation, fr: _Frame, oid: int, gts) -> list[dict]:
+    """Rows of the baselines (``pnp``, ``kabsch_icp``) on the object's saved matches."""
+    mdl = ev.models[oid]
+    mt = Path(str(object_stem(ev.out, fr.sid, fr.iid, oid)) + ".matches.npz")
+    matches = load_matches(mt) if mt.is_file() else None
+    rows: list[dict] = []
+    for mi, method in enumerate(ev.methods[1:], start=1):
+        R = t = None
+        extra: dict = {"time_s": math.nan}
+        if matches is not None:
+            rng = np.random.default_rng([ev.seed, fr.sid, fr.iid, oid, mi])
+            if method == "pnp":
+                res = pnp_ransac(matches.uv, matches.p_obj, matches.K, rng)
+            else:
+                res = kabsch_icp(matches, rng, mdl.surface, mdl.points.diameter, fr.depth())
+            extra = {
+                "icp_source": res.info.get("icp_source", ""),
+                "time_s": res.time_s,
+                "n_matches": res.info.get("n_matches", 0),
+                "n_inliers": res.info.get("n_inliers", 0),
+            }
+            if res.success:
+                R, t = res.R, res.t
+        rows += _assign(method, fr.sid, fr.iid, oid, gts, mdl, fr.K, fr.mspd_scale, R, t, extra)
+    return rows
+
+
+def _frame_rows(ev: _Evaluation, fr: _Frame) -> tuple[list[dict], list]:
+    """Every method's rows of one frame (per object: mpgpose, then the baselines) and the HDR
+    inside flags of its mpgpose rows that have a mixture."""
+    rows: list[dict] = []
+    inside: list = []
+    for oid in ev.objects:
+        gts = fr.targets(oid, ev.min_visib)
+        if not gts:
+            continue
+        prow, pin = _mpgpose_rows(ev, fr, oid, gts)
+        rows += prow
+        inside += pin
+        if len(ev.methods) > 1:
+            rows += _baseline_rows(ev, fr, oid, gts)
+    return rows, inside
+
+
 def evaluate_run(
     out: str | Path,
     dataset: str | Path,
@@ -351,144 +575,34 @@ def evaluate_run(
         :func:`mpgpose.plots.evaluation.plot_evaluation`.
     """
     out, dataset = Path(out), Path(dataset)
-    if not out.is_dir():
-        raise InputError("estimate output folder not found", file=str(out))
-    if n_samples < 10:
-        raise InputError(f"need at least 10 samples, got {n_samples}", field="--samples")
-    frames, status_objs = _frames_of_run(out)
-    if not frames:
-        raise InputError(
-            "no frames to evaluate (status.json lists none, no done.json found)", file=str(out)
-        )
-    results = read_results_csv(out / RESULTS_CSV) if (out / RESULTS_CSV).is_file() else {}
-    run_objs = set(status_objs) | {k[2] for k in results}
-    for sid, iid, _ in frames:
-        fd = object_stem(out, sid, iid, 0).parent
-        if fd.is_dir():
-            for p in fd.glob("obj_*.mixture.json"):
-                run_objs.add(int(p.name[4:10]))
-    if not run_objs:
-        raise InputError(
-            "the run names no objects (status.json objects, mixtures, results.csv)", file=str(out)
-        )
-    scenes = {s.scene_id: s.path for s in list_scenes(dataset)}
-    _check_run_matches_dataset(frames, run_objs, scenes, dataset)
-    models_dir = Path(models) if models is not None else infer_models_dir(out, dataset)
-    if models_dir is None:
-        raise InputError(
-            "cannot infer the models folder from the dataset or summary.json: pass --models",
-            file=str(dataset),
-        )
-    objs = sorted(run_objs)
-    model = _load_models(models_dir, objs, max_points, seed, max_sym_disc_step)
-    methods = list(METHODS) if baselines else ["mpgpose"]
+    frames, results, objs, scenes, models_dir = _read_run(out, dataset, models, n_samples)
+    ev = _Evaluation(
+        out=out, results=results, objects=objs,
+        models=_load_models(models_dir, objs, max_points, seed, max_sym_disc_step),
+        methods=list(METHODS) if baselines else ["mpgpose"], n_samples=n_samples, seed=seed,
+        min_visib=min_visib,
+    )  # fmt: skip
     rows: list[dict] = []
     inside_all: list[np.ndarray] = []
-    cache: dict[int, tuple] = {}
+    cache: dict[int, _Scene] = {}
     for n_frame, (sid, iid, status) in enumerate(frames):
-        if sid not in scenes:
-            raise InputError(
-                f"scene {sid} of the run is not in the dataset (have {sorted(scenes)})",
-                file=str(dataset),
-            )
-        sdir = scenes[sid]
-        if sid not in cache:
-            cams = read_scene_camera(sdir / "scene_camera.json")
-            gt_all = read_scene_gt(sdir / "scene_gt.json")
-            info_path = sdir / "scene_gt_info.json"
-            info = read_scene_gt_info(info_path) if info_path.is_file() else {}
-            first = cams[min(cams)].K if cams else np.eye(3)
-            cache[sid] = (cams, gt_all, info, _image_width(sdir, first))
-        cams, gt_all, gt_info, width = cache[sid]
-        if iid not in gt_all or iid not in cams:
-            raise InputError(
-                f"image {iid} of the run has no ground truth / camera",
-                file=str(sdir / "scene_gt.json"),
-                field=str(iid),
-            )
-        K = cams[iid].K
-        mspd_scale = 640.0 / width
-        depth = None
-        depth_loaded = False
-        for oid in objs:
-            visib = [float(e.get("visib_fract", 1.0)) for e in gt_info.get(iid, [])]
-            gts = [(gi, g) for gi, g in enumerate(gt_all[iid]) if g.obj_id == oid
-                   and (gi >= len(visib) or visib[gi] >= min_visib)]  # fmt: skip
-            if not gts:
-                continue
-            mdl = model[oid]
-            stem = object_stem(out, sid, iid, oid)
-            # ---- mpgpose
-            mix = None
-            mp = Path(str(stem) + ".mixture.json")
-            if mp.is_file():
-                mix = load_mixture(mp)
-            R = t = None
-            extra: dict = {"features_s": math.nan, "reasoning_s": math.nan, "time_s": math.nan}
-            if (sid, iid, oid) in results:
-                _, R, t, tm = results[(sid, iid, oid)]
-                extra["time_s"] = tm
-            elif mix is not None:
-                mode = _mixture_mode(mix)
-                if mode is not None:
-                    R, t = mode
-            if mix is not None:
-                tim = mix.meta.get("timings", {}) if isinstance(mix.meta, dict) else {}
-                if isinstance(tim, dict):
-                    for k in ("features_s", "reasoning_s"):
-                        v = tim.get(k)
-                        if isinstance(v, int | float):
-                            extra[k] = float(v)
-            prow = _assign("mpgpose", sid, iid, oid, gts, mdl, K, mspd_scale, R, t, extra)
-            if mix is not None:
-                q_gt = np.stack([matrix_to_quat(g.R_cam_obj) for _, g in gts])
-                t_gt = np.stack([g.t_cam_obj for _, g in gts])
-                rng = np.random.default_rng([seed, sid, iid, oid, 0])
-                Rs, ts = (mdl.R_sym, mdl.t_sym) if mdl.has_symmetry else (None, None)
-                inside, ld, _, mass = hdr_coverage(
-                    mix, q_gt, t_gt, NOMINAL_LEVELS, n_samples, rng, Rs, ts
-                )
-                nl = nll(mix, q_gt, t_gt, Rs, ts)
-                for j, r in enumerate(prow):
-                    r["nll"] = float(nl[j])
-                    r["log_density_gt"] = float(ld[j])
-                    r["hdr_mass_gt"] = float(mass[j])
-                    for lev in COVERAGE_LEVELS:
-                        r[f"hdr_{round(lev * 100)}"] = bool(
-                            inside[j, int(np.argmin(np.abs(NOMINAL_LEVELS - lev)))]
-                        )
-                    inside_all.append(inside[j])
-            rows += prow
-            # ---- baselines
-            if not baselines:
-                continue
-            mt = Path(str(stem) + ".matches.npz")
-            matches = load_matches(mt) if mt.is_file() else None
-            for mi, method in enumerate(methods[1:], start=1):
-                R = t = None
-                extra = {"time_s": math.nan}
-                if matches is not None:
-                    rng = np.random.default_rng([seed, sid, iid, oid, mi])
-                    if method == "pnp":
-                        res = pnp_ransac(matches.uv, matches.p_obj, matches.K, rng)
-                    else:
-                        if not depth_loaded:
-                            depth_loaded = True
-                            dp = image_path(sdir, "depth", iid)
-                            if dp.is_file():
-                                depth = read_depth(dp, cams[iid].depth_scale)
-                        res = kabsch_icp(matches, rng, mdl.surface, mdl.points.diameter, depth)
-                    extra = {
-                        "icp_source": res.info.get("icp_source", ""),
-                        "time_s": res.time_s,
-                        "n_matches": res.info.get("n_matches", 0),
-                        "n_inliers": res.info.get("n_inliers", 0),
-                    }
-                    if res.success:
-                        R, t = res.R, res.t
-                rows += _assign(method, sid, iid, oid, gts, mdl, K, mspd_scale, R, t, extra)
+        frows, finside = _frame_rows(ev, _frame(sid, iid, scenes, cache, dataset))
+        rows += frows
+        inside_all += finside
         if log is not None:
             log(f"[{n_frame + 1}/{len(frames)}] scene {sid} image {iid} ({status})")
+    settings = {
+        "out": str(out), "dataset": str(dataset), "models": str(models_dir),
+        "baselines": bool(baselines), "samples": int(n_samples), "seed": int(seed),
+        "min_visib": float(min_visib), "max_points": int(max_points),
+        "max_sym_disc_step": float(max_sym_disc_step), "objects": objs, "frames": len(frames),
+    }  # fmt: skip
+    return _assemble_report(settings, ev.methods, objs, rows, inside_all)
+
+
+def _assemble_report(settings: dict, methods: list[str], objs: list[int], rows: list[dict],
+                     inside_all: list) -> dict:  # fmt: skip
+    """The report dict of :func:`evaluate_run` from its rows and the HDR inside flags."""
     inside_all_arr = (
         np.stack(inside_all) if inside_all else np.zeros((0, len(NOMINAL_LEVELS)), bool)
     )
@@ -507,19 +621,7 @@ def evaluate_run(
     }
     return {
         "format": FORMAT,
-        "settings": {
-            "out": str(out),
-            "dataset": str(dataset),
-            "models": str(models_dir),
-            "baselines": bool(baselines),
-            "samples": int(n_samples),
-            "seed": int(seed),
-            "min_visib": float(min_visib),
-            "max_points": int(max_points),
-            "max_sym_disc_step": float(max_sym_disc_step),
-            "objects": objs,
-            "frames": len(frames),
-        },
+        "settings": settings,
         "methods": methods,
         "summary": summary,
         "per_object": per_object,
@@ -606,231 +708,12 @@ def summarize(rows: list[dict], method: str) -> dict:
     return s
 
 
-# ---------------------------------------------------------------------- thresholds
-@dataclass(frozen=True)
-class Threshold:
-    """A CI bound: ``summary[method][metric]`` must be ``<= value`` (max) or ``>= value`` (min)."""
-
-    method: str
-    metric: str
-    bound: str
-    value: float
-    measured: float
-    comment: str
-
-
-def load_thresholds(path: str | Path) -> list[Threshold]:
-    """Read a thresholds YAML file (format in docs/evaluation.md).
-
-    ``{method: {metric: {max|min: v, measured: v, comment: text}}}``; exactly one of
-    ``max``/``min``, ``measured`` a number and ``comment`` a non-empty string are required.
-    """
-    import yaml
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError("thresholds file not found", file=str(path))
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise InputError(f"invalid YAML: {' '.join(str(exc).split())}", file=str(path)) from None
-    if not isinstance(doc, dict) or not doc:
-        raise InputError("expected a mapping {method: {metric: {max|min: v, ...}}}", file=str(path))
-    out = []
-    for method, mets in doc.items():
-        if method not in METHODS:
-            raise InputError(
-                f"unknown method (expected one of {', '.join(METHODS)})",
-                file=str(path),
-                field=str(method),
-            )
-        if not isinstance(mets, dict):
-            raise InputError("expected a mapping of metrics", file=str(path), field=str(method))
-        for metric, spec in mets.items():
-            f = f"{method}.{metric}"
-            if not isinstance(spec, dict):
-                raise InputError(
-                    "expected {max|min: v, measured: v, comment: text}", file=str(path), field=f
-                )
-            unknown = set(spec) - {"max", "min", "measured", "comment"}
-            if unknown:
-                raise InputError(f"unknown key(s) {sorted(unknown)}", file=str(path), field=f)
-            bounds = [b for b in ("max", "min") if b in spec]
-            if len(bounds) != 1:
-                raise InputError("needs exactly one of max, min", file=str(path), field=f)
-            b = bounds[0]
-            for k in (b, "measured"):
-                v = spec.get(k)
-                if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                    raise InputError("expected a finite number", file=str(path), field=f"{f}.{k}")
-            c = spec.get("comment")
-            if not isinstance(c, str) or not c.strip():
-                raise InputError(
-                    "needs a comment saying when and how it was measured",
-                    file=str(path),
-                    field=f"{f}.comment",
-                )
-            out.append(
-                Threshold(
-                    str(method), str(metric), b, float(spec[b]), float(spec["measured"]), c.strip()
-                )
-            )
-    return out
-
-
-def check_thresholds(report: dict, thresholds: list[Threshold], file: str | None = None):
-    """Compare the report's overall summary with CI bounds.
-
-    Returns a list of dicts (method, metric, bound, threshold, value, measured, ok); a NaN value
-    (nothing estimated, no mixture) fails. A method or metric missing from the report is an
-    :class:`InputError` (a threshold on baselines needs ``--baselines``).
-    """
-    out = []
-    for th in thresholds:
-        summ = report["summary"].get(th.method)
-        f = f"{th.method}.{th.metric}"
-        if summ is None:
-            raise InputError("method not in this evaluation (baselines off?)", file=file, field=f)
-        if th.metric not in summ or not isinstance(summ[th.metric], int | float):
-            avail = sorted(k for k, v in summ.items() if isinstance(v, int | float))
-            raise InputError(f"unknown metric (available: {', '.join(avail)})", file=file, field=f)
-        v = float(summ[th.metric])
-        ok = math.isfinite(v) and (v <= th.value if th.bound == "max" else v >= th.value)
-        out.append(
-            {
-                "method": th.method,
-                "metric": th.metric,
-                "bound": th.bound,
-                "threshold": th.value,
-                "value": v,
-                "measured": th.measured,
-                "ok": ok,
-            }
-        )
-    return out
-
-
-# ---------------------------------------------------------------------- output
-def _clean(v):
-    if isinstance(v, dict):
-        return {str(k): _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _clean(v.tolist())
-    if isinstance(v, np.bool_ | bool):
-        return bool(v)
-    if isinstance(v, np.integer):
-        return int(v)
-    if isinstance(v, float | np.floating):
-        return float(v) if math.isfinite(v) else None
-    return v
-
-
-def write_json(report: dict, path: str | Path) -> None:
-    """Write the report as strict JSON (NaN/inf become ``null``), atomically."""
-    write_text_atomic(path, json.dumps(_clean(report), indent=1, allow_nan=False) + "\n")
-
-
-def _cell(v) -> str:
-    if v is None:
-        return ""
-    if isinstance(v, bool | np.bool_):
-        return "1" if v else "0"
-    if isinstance(v, float):
-        return "" if not math.isfinite(v) else repr(v)
-    return str(v)
-
-
-def write_csv(report: dict, path: str | Path) -> None:
-    """One line per (method, GT instance), columns :data:`ROW_COLUMNS`; empty cell = NaN."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(ROW_COLUMNS)
-    for r in report["rows"]:
-        w.writerow([_cell(r.get(c)) for c in ROW_COLUMNS])
-    write_text_atomic(path, buf.getvalue())
-
-
-def _fmt(v, nd=3) -> str:
-    if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return "-"
-    if isinstance(v, int):
-        return str(v)
-    return f"{v:.{nd}g}" if abs(v) >= 1000 else f"{v:.{nd}f}"
-
-
-def aligned(header: list[str], rows: list[list[str]]) -> str:
-    """Plain text table: left-aligned first column, right-aligned others."""
-    cols = [header] + rows
-    wid = [max(len(r[i]) for r in cols) for i in range(len(header))]
-    lines = []
-    for j, r in enumerate(cols):
-        cells = [r[0].ljust(wid[0])] + [c.rjust(wid[i]) for i, c in enumerate(r) if i]
-        lines.append("  ".join(cells).rstrip())
-        if j == 0:
-            lines.append("  ".join("-" * x for x in wid))
-    return "\n".join(lines)
-
-
-def summary_table(report: dict) -> str:
-    """The overall summary per method as aligned text (medians; recalls; time per frame)."""
-    cols = [
-        ("n_gt", "n_gt", 0),
-        ("n_estimated", "n_est", 0),
-        ("rot_err_deg_median", "rot°med", 2),
-        ("trans_err_mm_median", "t_mm_med", 2),
-        ("adds_mm_median", "ADDS_mm", 2),
-        ("add_or_adds_mm_median", "ADD(S)mm", 2),
-        ("mssd_mm_median", "MSSD_mm", 2),
-        ("mspd_px_median", "MSPD_px", 2),
-        ("recall_mssd", "AR_MSSD", 3),
-        ("recall_mspd", "AR_MSPD", 3),
-        ("recall_mssd_0.1d", "R@MSSD.1d", 3),
-        ("time_s_per_frame", "s/frame", 3),
-        ("features_s_per_frame", "feat_s", 3),
-        ("reasoning_s_per_frame", "reas_s", 3),
-        ("nll_median", "NLLmed", 2),
-        ("coverage_50", "cov50", 2),
-        ("coverage_90", "cov90", 2),
-        ("coverage_95", "cov95", 2),
-    ]
-    rows = []
-    for m in report["methods"]:
-        s = report["summary"][m]
-        rows.append([m] + [_fmt(s.get(k), nd) if nd else str(s.get(k, "-")) for k, _, nd in cols])
-    return aligned(["method"] + [h for _, h, _ in cols], rows)
-
-
-def thresholds_table(checks: list[dict]) -> str:
-    """Aligned text of threshold checks."""
-    rows = [
-        [
-            c["method"],
-            c["metric"],
-            ("<= " if c["bound"] == "max" else ">= ") + _fmt(c["threshold"], 4),
-            _fmt(c["value"], 4),
-            _fmt(c["measured"], 4),
-            "ok" if c["ok"] else "FAIL",
-        ]
-        for c in checks
-    ]
-    return aligned(["method", "metric", "threshold", "value", "measured", "status"], rows)
-
-
 __all__ = [
+    "ERROR_COLUMNS",
     "FORMAT",
     "METHODS",
     "ROW_COLUMNS",
-    "Threshold",
-    "aligned",
-    "check_thresholds",
     "evaluate_run",
     "infer_models_dir",
-    "load_thresholds",
     "summarize",
-    "summary_table",
-    "thresholds_table",
-    "write_csv",
-    "write_json",
 ]
