@@ -119,7 +119,9 @@ class FrameConfig:
     @classmethod
     def from_dict(cls, d: dict | None, file: str | None = None) -> FrameConfig:
         """Build from a mapping holding any of :attr:`KEYS` (other keys are ignored: they
-        belong to the estimator's configuration in the same file, which checks them).
+        belong to the estimator's configuration in the same file, its ``features`` and
+        sections, which :class:`~mpgpose.pipeline.config.EstimateConfig` checks). The frame
+        keys stay at the top level of the file, beside the estimator's sections.
 
         Every value is checked by :mod:`mpgpose.pipeline.schema` (types strictly; the stereo
         matcher's ranges by :class:`~mpgpose.perception.stereo.StereoConfig`); an error is one

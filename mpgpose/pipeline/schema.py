@@ -12,9 +12,10 @@ field's metadata. Values (from YAML or from Python) are checked, never coerced:
 
 A value that breaks its type or range is an :class:`~mpgpose.errors.InputError` naming the key,
 the value and what was expected (one line); a key that is not a setting is one naming the
-nearest valid key (:func:`check_keys`). ``EstimateConfig`` (:mod:`mpgpose.pipeline.config`)
-and the frame loader (:class:`mpgpose.pipeline.frames.FrameConfig`) both validate with this
-module, so one file's keys are judged by one set of rules.
+nearest valid key (:func:`check_keys`, :func:`nearest_key`). ``EstimateConfig`` and its
+sections (:mod:`mpgpose.pipeline.config`) and the frame loader
+(:class:`mpgpose.pipeline.frames.FrameConfig`) all validate with this module, so one file's
+keys are judged by one set of rules.
 """
 
 from __future__ import annotations
