@@ -83,7 +83,7 @@ def test_cost_peak_ratio_matches_brute_force():
     R = rng.integers(0, 256, (H, W)).astype(np.uint8)
     d = rng.uniform(lo, lo + n - 1, (H, W)).astype(np.float32)
     d[0, 0] = np.nan
-    got = cost_peak_ratio(L, R, d, lo, n, radius=r, truncate=30.0)
+    got = cost_peak_ratio(L, R, d, lo, n, radius=r, truncate=30)
     Lf, Rf = L.astype(float), R.astype(float)
 
     def cost(y, x, delta):  # mean truncated |L - R(x - delta)| over the box, edges replicated

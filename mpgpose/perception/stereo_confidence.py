@@ -21,16 +21,16 @@ import cv2
 import numpy as np
 
 
-def _grey_f32(img: np.ndarray) -> np.ndarray:
+def _grey_u8(img: np.ndarray) -> np.ndarray:
     a = np.asarray(img)
     if a.ndim == 3:
         a = cv2.cvtColor(a, cv2.COLOR_BGR2GRAY)
-    return a.astype(np.float32)
+    return np.ascontiguousarray(a, dtype=np.uint8)
 
 
 def cost_peak_ratio(
     left: np.ndarray, right: np.ndarray, d: np.ndarray, min_disparity: int,
-    num_disparities: int, radius: int = 2, truncate: float = 30.0,
+    num_disparities: int, radius: int = 2, truncate: int = 30,
 ) -> np.ndarray:  # fmt: skip
     """Ratio ``(C_2 + 1) / (C_1 + 1)`` of a truncated-SAD cost curve at every pixel.
 
@@ -50,28 +50,31 @@ def cost_peak_ratio(
     min_disparity, num_disparities
         Searched range ``[min_disparity, min_disparity + num_disparities)`` (px).
     radius, truncate
-        Box half side (px) and the per-pixel cost clip (grey levels).
+        Box half side (px) and the per-pixel cost clip (integer grey levels).
 
     Returns
     -------
     numpy.ndarray
         (H, W) float32 ratio (>= 0), NaN where ``d`` is NaN.
     """
-    L, R = _grey_f32(left), _grey_f32(right)
+    L, R = _grey_u8(left), _grey_u8(right)
     H, W = L.shape
     lo, n = int(min_disparity), int(num_disparities)
     pad = max(lo + n, 0)
     Rp = cv2.copyMakeBorder(R, 0, 0, pad, 0, cv2.BORDER_REPLICATE)
     valid = np.isfinite(d)
-    di = np.where(valid, np.rint(np.where(valid, d, lo)), lo).astype(np.int32)
+    di = np.where(valid, np.rint(np.where(valid, d, lo)), lo).astype(np.int16)
     c1 = np.full((H, W), np.inf, np.float32)
     c2 = np.full((H, W), np.inf, np.float32)
     k = (2 * radius + 1, 2 * radius + 1)
+    cap = np.uint8(min(int(truncate), 255))
     for delta in range(lo, lo + n):
         s = pad - delta  # Rp[:, s + x] = R(x - delta), replicated at the left border
-        c = cv2.blur(np.minimum(np.abs(L - Rp[:, s : s + W]), truncate), k)
-        np.copyto(c1, c, where=di == delta)
-        np.minimum(c2, c, out=c2, where=np.abs(di - delta) >= 2)
+        # uint8 differences (exact: integer grey levels), box mean in float32
+        c = cv2.boxFilter(np.minimum(cv2.absdiff(L, Rp[:, s : s + W]), cap), cv2.CV_32F, k)
+        off = di - np.int16(delta)
+        np.copyto(c1, c, where=off == 0)
+        np.minimum(c2, c, out=c2, where=(off > 1) | (off < -1))
     ratio = (c2 + 1.0) / (c1 + 1.0)
     return np.where(valid & np.isfinite(ratio), ratio, np.nan).astype(np.float32)
 
