@@ -193,6 +193,9 @@ def test_flat_attributes_read_and_write_the_sections():
     off = EstimateConfig(depth_check={"enabled": False}, shape_symmetry={"enabled": False})
     assert not off.depth_check and not off.shape_symmetries
     assert pickle.loads(pickle.dumps(cfg)) == cfg  # sent to worker processes
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert EstimateConfig(**cfg.to_dict()) == cfg  # plain nested settings round-trip
     assert "edge_p_wrong" not in cfg.to_dict() and cfg.to_dict()["edges"]["p_wrong"] == 0.2
 
 
