@@ -270,3 +270,31 @@ def test_calibrate_bad_input_is_one_line_exit_2(tmp_path, capfd, monkeypatch, ar
     assert code == 2
     lines = err.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], err
+
+
+def test_shipped_calibrated_overlay_loads_without_warning():
+    """configs/calibrated/*.yaml: `estimate --config` reads each (current spelling) and each
+    says in its header how it was made and what coverage it gave."""
+    files = sorted((ROOT / "configs" / "calibrated").glob("*.yaml"))
+    if not files:
+        pytest.skip("no shipped calibration yet")
+    for f in files:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            EstimateConfig.from_yaml(f)
+        text = f.read_text()
+        assert "mpgpose calibrate" in text and "held-out (all)" in text
+
+
+def test_grid_takes_flat_and_section_names():
+    from mpgpose.pipeline import config
+
+    base = EstimateConfig()
+    g = C.Grid.make({"depth_check_n_eff": [1, 3.0]}, base)
+    assert g.keys == ("depth_check_n_eff",) and g.values["depth_check_n_eff"] == [10.0, 1, 3.0]
+    assert C.Grid.make({}, base).points() == [()]
+    if not hasattr(config, "FLAT_KEYS"):
+        pytest.skip("the configuration has no sections")
+    g = C.Grid.make({"depth_check.n_eff": [1.0]}, base)
+    assert g.keys == ("depth_check_n_eff",)
+    assert g.config(base, (1.0,)).depth_check.n_eff == 1.0

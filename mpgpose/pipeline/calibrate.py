@@ -175,8 +175,12 @@ class Grid:
         """
         known = setting_names()
         shared = {k for v in SHARED_KEYS.values() for k in v}
+        from . import config
+
+        dotted = {v: k for k, v in getattr(config, "FLAT_KEYS", {}).items()}
         values = {}
         for k, vals in grid.items():
+            k = dotted.get(k, k)  # "depth_check.n_eff" (sections) -> its flat name
             if k not in known or k in shared:
                 raise InputError("expected an estimator setting other than the shared-error "
                                  "keys (those are fitted)", field=f"--grid {k}")  # fmt: skip
