@@ -415,6 +415,20 @@ def _write_run_files(out: Path, opts: RunOptions, records: dict, skipped: set, n
     run's records; ``interrupted``: the signal that stopped the run (``SIGINT``/``SIGTERM``)."""
     finished = _finished_frames(out)
     write_text_atomic(out / RESULTS_CSV, results_csv_text(finished))
+    frames = _status_frames(out, finished, records, skipped)
+    write_text_atomic(
+        out / STATUS_JSON,
+        json.dumps({"format": "mpgpose.status/1", "frames": frames}, indent=1) + "\n",
+    )
+    settings = _run_settings(opts, est_cfg, frame_cfg, fingerprint)
+    doc = _summary_doc(finished, records, skipped, n_planned, wall_s, interrupted, settings)
+    write_text_atomic(out / SUMMARY_JSON, json.dumps(_plain(doc), indent=1) + "\n")
+    return doc
+
+
+def _status_frames(out: Path, finished: dict, records: dict, skipped: set) -> list[dict]:
+    """``status.json``'s frames: the earlier status, updated with every finished frame under
+    ``OUT`` (``resumed`` if skipped in this run) and this run's failures; sorted."""
     status = _old_status(out)
     for key, doc in finished.items():
         status[key] = {"scene_id": key[0], "im_id": key[1], "status": "done", "reason": "",
@@ -428,17 +442,12 @@ def _write_run_files(out: Path, opts: RunOptions, records: dict, skipped: set, n
             if "traceback" in rec:
                 entry["traceback"] = rec["traceback"]
             status[key] = entry
-    frames = [status[k] for k in sorted(status)]
-    write_text_atomic(
-        out / STATUS_JSON,
-        json.dumps({"format": "mpgpose.status/1", "frames": frames}, indent=1) + "\n",
-    )
-    done_now = [r for r in records.values() if r["status"] == "done"]
-    failed_now = [r for r in records.values() if r["status"] == "failed"]
-    weights = [r["score"] for d in finished.values() for r in d.get("results", [])]
-    n_obj = sum(len(d.get("objects", [])) for d in finished.values())
-    n_found = sum(len(d.get("results", [])) for d in finished.values())
-    settings = {
+    return [status[k] for k in sorted(status)]
+
+
+def _run_settings(opts: RunOptions, est_cfg, frame_cfg: FrameConfig, fingerprint: str) -> dict:
+    """``summary.json``'s settings: the run's options as plain JSON values, and its configs."""
+    return {
         "dataset": None if opts.dataset is None else str(opts.dataset),
         "single": None if opts.single is None else {k: None if v is None else str(v)
                                                     for k, v in vars(opts.single).items()},
@@ -463,7 +472,17 @@ def _write_run_files(out: Path, opts: RunOptions, records: dict, skipped: set, n
         "frames": frame_cfg.to_dict(),
         "estimator": _plain(est_cfg),
     }  # fmt: skip
-    doc = {
+
+
+def _summary_doc(finished: dict, records: dict, skipped: set, n_planned: int, wall_s: float,
+                 interrupted: str | None, settings: dict) -> dict:  # fmt: skip
+    """``summary.json``: counts, timings and mode weights of the run (``mpgpose.summary/1``)."""
+    done_now = [r for r in records.values() if r["status"] == "done"]
+    failed_now = [r for r in records.values() if r["status"] == "failed"]
+    weights = [r["score"] for d in finished.values() for r in d.get("results", [])]
+    n_obj = sum(len(d.get("objects", [])) for d in finished.values())
+    n_found = sum(len(d.get("results", [])) for d in finished.values())
+    return {
         "format": "mpgpose.summary/1",
         "counts": {
             "planned": n_planned,
@@ -487,8 +506,6 @@ def _write_run_files(out: Path, opts: RunOptions, records: dict, skipped: set, n
                      for r in failed_now],
         "settings": settings,
     }  # fmt: skip
-    write_text_atomic(out / SUMMARY_JSON, json.dumps(_plain(doc), indent=1) + "\n")
-    return doc
 
 
 def _plain(x):
