@@ -9,6 +9,7 @@ The valid shipped configurations still load, through both loaders.
 from __future__ import annotations
 
 import ast
+import warnings
 from pathlib import Path
 
 import pytest
@@ -16,7 +17,7 @@ import yaml
 from cli_run import cli
 
 from mpgpose.errors import InputError
-from mpgpose.pipeline.config import EstimateConfig
+from mpgpose.pipeline.config import DeprecatedKeyWarning, EstimateConfig
 from mpgpose.pipeline.frames import FrameConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -107,8 +108,12 @@ def test_config_mistake_is_one_line_exit_2_nothing_written(tmp_path, capfd, name
     cfg = tmp_path / "bad.yaml"
     cfg.write_text(text)
     out = tmp_path / "out"
-    code, stdout, err = cli(capfd, "estimate", SALT, "--model", M1, "--out", out,
-                            "--config", cfg, "--max-frames", 1, "--no-progress")  # fmt: skip
+    with warnings.catch_warnings():
+        # a file with a mistake prints its error only: no deprecation line (pytest would
+        # record it rather than print it; as an error it would end the CLI with a traceback)
+        warnings.simplefilter("error", DeprecatedKeyWarning)
+        code, stdout, err = cli(capfd, "estimate", SALT, "--model", M1, "--out", out,
+                                "--config", cfg, "--max-frames", 1, "--no-progress")  # fmt: skip
     assert "Traceback" not in stdout + err, stdout + err
     assert code == 2, stdout + err
     lines = [ln for ln in err.splitlines() if ln.strip()]
