@@ -190,8 +190,8 @@ def depth_jobs(scene_dir, left, right, camera, im_id) -> list:
 # ---------------------------------------------------------------------- library calls
 def depth_pair(i: int, lp: Path, rp: Path, cam: dict, cfg, alpha: float, depth_scale: float,
                npy: bool, out: Path):  # fmt: skip
-    """Match one pair and write its files; return ``(CameraInfo, n valid, n px, n overflow,
-    median depth or None)``."""
+    """Match one pair and write its files; return ``(CameraInfo, n valid, n filled, n px,
+    n overflow, median depth or None)``."""
     from ..io.atomic import write_bytes_atomic
     from ..io.bop import CameraInfo
     from ..perception.stereo import rectify_pair, stereo_depth
@@ -225,7 +225,7 @@ def depth_pair(i: int, lp: Path, rp: Path, cam: dict, cfg, alpha: float, depth_s
     info = CameraInfo(K=np.asarray(K, np.float64), depth_scale=float(depth_scale),
                       baseline=float(B), extra=extra)  # fmt: skip
     zmed = float(np.median(res.depth[ok])) if ok.any() else None
-    return info, int(ok.sum()), dpng.size, over, zmed
+    return info, int(ok.sum()), int((filled > 0).sum()), dpng.size, over, zmed
 
 
 # ---------------------------------------------------------------------- command
@@ -344,16 +344,17 @@ def depth_cmd(
     if not (depth_scale > 0):
         raise InputError(f"must be > 0, got {depth_scale}", field="--depth-scale")
     jobs = depth_jobs(scene_dir, left, right, camera, im_id)
-    out_cams, n_valid, n_total, n_over, z_med = {}, 0, 0, 0, []
+    out_cams, n_valid, n_filled, n_total, n_over, z_med = {}, 0, 0, 0, 0, []
     for i, lp, rp, cam in tqdm(jobs, desc="depth", unit="pair", disable=not progress):
-        info, nv, nt, over, zm = depth_pair(i, lp, rp, cam, cfg, alpha, depth_scale, npy, out)
+        info, nv, nf, nt, over, zm = depth_pair(i, lp, rp, cam, cfg, alpha, depth_scale, npy, out)
         out_cams[i] = info
-        n_valid, n_total, n_over = n_valid + nv, n_total + nt, n_over + over
+        n_valid, n_filled = n_valid + nv, n_filled + nf
+        n_total, n_over = n_total + nt, n_over + over
         z_med += [] if zm is None else [zm]
     write_scene_camera(out / "scene_camera.json", out_cams)
     if n_over:
         typer.echo(f"warning: {n_over} pixels deeper than {65535 * depth_scale / MM:.2f} m were "
                    "written as missing (raise --depth-scale)", err=True)  # fmt: skip
     zs = f", median depth {np.median(z_med):.3f} m" if z_med else ""
-    typer.echo(f"wrote {len(jobs)} depth maps ({n_valid / n_total:.1%} of pixels valid{zs}) "
-               f"-> {out}")  # fmt: skip
+    typer.echo(f"wrote {len(jobs)} depth maps ({n_valid / n_total:.1%} of pixels valid, "
+               f"{n_filled / n_total:.1%} hole fills{zs}) -> {out}")  # fmt: skip
