@@ -69,12 +69,19 @@ class DeprecatedKeyWarning(FutureWarning):
     meant for the users of a program, a :class:`DeprecationWarning` for its developers)."""
 
 
-class _Section:
+class Section:
     """Base of a section: its settings are checked when it is made; errors name
     ``NAME.key``. ``OLD_PREFIX`` + key is the flat name a setting had before, unless
-    ``OLD_NAMES`` gives it."""
+    ``OLD_NAMES`` gives it.
+
+    A new section: a ``@dataclass`` subclass with ``NAME`` and its :func:`setting` fields, one
+    entry in :data:`SECTIONS`, one field of :class:`EstimateConfig`, and its keys documented
+    under ``NAME:`` in ``configs/estimate.yaml`` (tests check the file against the code). A new
+    section had no flat keys: set ``FLAT = False`` (the migration table stays the old file's).
+    """
 
     NAME: ClassVar[str] = ""
+    FLAT: ClassVar[bool] = True  # its settings were flat keys before the sections
     OLD_PREFIX: ClassVar[str] = ""
     OLD_NAMES: ClassVar[dict[str, str]] = {}
 
@@ -83,7 +90,7 @@ class _Section:
 
 
 @dataclass
-class ReasoningSettings(_Section):
+class ReasoningSettings(Section):
     """Forward reasoning (pipeline/estimator.py): fusion order, stopping, reduction."""
 
     NAME = "reasoning"
@@ -99,7 +106,7 @@ class ReasoningSettings(_Section):
 
 
 @dataclass
-class UniformSettings(_Section):
+class UniformSettings(Section):
     """Every feature's uniform (wrong-match) component: its translation box (camera frame, m)."""
 
     NAME = "uniform"
@@ -114,7 +121,7 @@ class UniformSettings(_Section):
 
 
 @dataclass
-class SharedErrorSettings(_Section):
+class SharedErrorSettings(Section):
     """Errors all features of a frame share: the covariance tempering of each feature and the
     pose error added to the posterior (``diag(tan²(rot/2) I3, trans² I3)``)."""
 
@@ -127,7 +134,7 @@ class SharedErrorSettings(_Section):
 
 
 @dataclass
-class DepthCheckSettings(_Section):
+class DepthCheckSettings(Section):
     """Depth check of each feature's hypotheses before fusion (sensors/depth_check.py).
 
     Its truth value is ``enabled`` (``if cfg.depth_check:`` as when it was a flat boolean).
@@ -149,7 +156,7 @@ class DepthCheckSettings(_Section):
 
 
 @dataclass
-class ShapeSymmetrySettings(_Section):
+class ShapeSymmetrySettings(Section):
     """Rotational symmetries of a mesh's shape (objects/shape_symmetry.py), used by the depth
     check and by oriented points."""
 
@@ -160,7 +167,7 @@ class ShapeSymmetrySettings(_Section):
 
 
 @dataclass
-class VerificationSettings(_Section):
+class VerificationSettings(Section):
     """Verification of the fused mode against the depth; retries without its supporters."""
 
     NAME = "verification"
@@ -171,7 +178,7 @@ class VerificationSettings(_Section):
 
 
 @dataclass
-class SiftSettings(_Section):
+class SiftSettings(Section):
     """SIFT detection and descriptor matching ("sift"; its matches also feed "points")."""
 
     NAME = "sift"
@@ -188,7 +195,7 @@ class SiftSettings(_Section):
 
 
 @dataclass
-class KeypointSettings(_Section):
+class KeypointSettings(Section):
     """Keypoint sensor model: a matched SIFT keypoint -> a pose mixture (sensors/keypoint.py);
     ``pixel_sd_px`` is also the edges' localization sd."""
 
@@ -208,7 +215,7 @@ class KeypointSettings(_Section):
 
 
 @dataclass
-class PointSettings(_Section):
+class PointSettings(Section):
     """Point-only features (pipeline/point_source.py; "points")."""
 
     NAME = "points"
@@ -217,7 +224,7 @@ class PointSettings(_Section):
 
 
 @dataclass
-class EdgeSettings(_Section):
+class EdgeSettings(Section):
     """Edge features (pipeline/edge_source.py; "edges")."""
 
     NAME = "edges"
@@ -247,7 +254,7 @@ class EdgeSettings(_Section):
 
 
 @dataclass
-class OrientedPointSettings(_Section):
+class OrientedPointSettings(Section):
     """Oriented surface points from depth (pipeline/oriented_source.py; "oriented_points")."""
 
     NAME = "oriented_points"
@@ -293,6 +300,7 @@ SECTIONS: dict[str, type] = {c.NAME: c for c in (
 FLAT_KEYS: dict[str, str] = {
     c.OLD_NAMES.get(k, c.OLD_PREFIX + k): f"{name}.{k}"
     for name, c in SECTIONS.items()
+    if c.FLAT
     for k in specs(c)
 }
 
@@ -410,12 +418,15 @@ def _unknown_in_section(key, section: str) -> InputError:
         return InputError(f"a setting name must be a string, got {show(key)}",
                           field=f"{section}.{key}")  # fmt: skip
     own, others = {}, {}  # candidate name -> suggestion: this section's plain keys first
+    for sec, cls in SECTIONS.items():
+        for name in specs(cls):
+            if sec == section:
+                own[name] = name
+            else:
+                others.setdefault(name, f"{sec}.{name}")
     for old, new in FLAT_KEYS.items():
         sec, name = new.split(".")
-        if sec == section:
-            own.update({name: name, old: name})
-        else:
-            others.update({name: new, old: new})
+        (own if sec == section else others)[old] = name if sec == section else new
     # a key that is exactly another (or an old) name is surely meant there
     hint = own.get(key) or others.get(key) or nearest_key(key, own) or nearest_key(key, others)
     text = f"; did you mean {hint!r}?" if hint else "; valid keys: see configs/estimate.yaml"
@@ -473,11 +484,12 @@ def nest_flat_keys(data: dict, also: tuple[str, ...] = ()) -> tuple[dict, dict[s
 def _unknown_top_level(key, also: tuple[str, ...]) -> InputError:
     if not isinstance(key, str):
         return InputError(f"a setting name must be a string, got {show(key)}", field=str(key))
-    if key in FLAT_KEYS.values():  # "edges.p_wrong: 0.4" written as one key
+    dotted = [f"{sec}.{name}" for sec, cls in SECTIONS.items() for name in specs(cls)]
+    short = {d.split(".")[1]: d for d in reversed(dotted)}  # a shared name: its first section
+    if key in dotted:  # "edges.p_wrong: 0.4" written as one key
         sec, name = key.split(".")
         return InputError(f"write it inside its section: {sec}: {{{name}: ...}}", field=key)
     top = {k: k for k in ("features", *SECTIONS, *also)}
-    short = {new.split(".")[1]: new for new in FLAT_KEYS.values()}
     hint = nearest_key(key, {**top, **FLAT_KEYS}) or nearest_key(key, short)
     text = f"; did you mean {hint!r}?" if hint else "; valid keys: see configs/estimate.yaml"
     return InputError(f"unknown setting{text}", field=key)
