@@ -30,7 +30,7 @@ def main() -> None:
     ap.add_argument("--config", type=Path, default=ROOT / "configs/estimate.yaml",
                     help="estimate config")  # fmt: skip
     ap.add_argument("--outlier-fraction", type=float, default=None,
-                    help="override the config's outlier_fraction (e.g. 0.3: replace 30 %% of "
+                    help="override the config's sift.outlier_fraction (e.g. 0.3: replace 30 %% of "
                          "the matches by wrong ones)")  # fmt: skip
     ap.add_argument("--name", default="est", help="output folder name under --work")
     ap.add_argument("--model", type=Path, default=ROOT / "models/taught/obj_000001",
@@ -39,7 +39,7 @@ def main() -> None:
         "--outlier-seed",
         type=int,
         default=None,
-        help="override the config's outlier_seed (another draw of wrong matches)",
+        help="override the config's sift.outlier_seed (another draw of wrong matches)",
     )
     args = ap.parse_args()
     scene, out = args.work / "scene", args.work / args.name
@@ -48,7 +48,7 @@ def main() -> None:
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if overrides:  # the config with these values changed
         data = yaml.safe_load(args.config.read_text()) or {}
-        data.update(overrides)
+        data.setdefault("sift", {}).update(overrides)  # outlier_* live in the sift section
         config = args.work / f"{args.name}.yaml"
         config.parent.mkdir(parents=True, exist_ok=True)
         config.write_text(yaml.safe_dump(data, sort_keys=False))
