@@ -22,3 +22,12 @@ stereo:
   refine_iterations: 2      # Gauss-Newton sub-pixel refinement steps after SGBM (0 = off): removes
                             # the pull towards integer disparities that biases local plane fits
   refine_radius: 3          # refinement window (2r+1)^2 (px)
+  edge_gain: 0.1            # sigma_d^2 += (edge_gain * disparity range of the 5x5 window)^2: depth
+                            # edges and slanted surfaces are less sure
+  ambiguity_gain: 1.0       # sigma_d += ambiguity_gain * max(0, ambiguity_ratio - rho) px, rho = the
+                            # cost curve's peak ratio (best rival cost / chosen cost); 0 = skip the
+  ambiguity_ratio: 1.5      # cost curve (saves a pass). rho >= ambiguity_ratio adds nothing (>= 1)
+  fill_holes: true          # fill holes (occlusions, rejected pixels) along rows from the background
+                            # (smaller-disparity) side; filled pixels are flagged and get a large sd
+  fill_sd: 4.0              # sigma_d of a filled pixel: sqrt(fill_sd^2 + (fill_sd_gain * distance to
+  fill_sd_gain: 0.3         # the nearest matched pixel)^2) px

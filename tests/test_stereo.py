@@ -45,12 +45,7 @@ def test_yaml_documents_every_default():
 
     doc = yaml.safe_load((ROOT / "configs" / "stereo.yaml").read_text())["stereo"]
     code = StereoConfig()
-    # issue 15's settings (hole filling, cost-curve and edge terms of sigma_d) are added to
-    # configs/stereo.yaml by its owner; until then they may be absent, never wrong
-    pending = {"edge_gain", "ambiguity_gain", "ambiguity_ratio", "fill_holes", "fill_sd",
-               "fill_sd_gain"}  # fmt: skip
-    assert set(doc) <= StereoConfig.field_names()
-    assert StereoConfig.field_names() - set(doc) <= pending
+    assert set(doc) == StereoConfig.field_names()
     for k, v in doc.items():
         assert v == getattr(code, k), k
 
