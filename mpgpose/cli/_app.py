@@ -1,7 +1,7 @@
 """The typer application object shared by all command modules."""
 
-from __future__ import annotations
-
+# No "from __future__ import annotations": typer would eval every option's string annotation
+# twice per command at each start (0.1 s CPU for all commands); evaluated once at import here.
 import re
 from typing import Annotated
 

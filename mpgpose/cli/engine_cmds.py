@@ -6,8 +6,8 @@ output file. Mistakes raise :class:`mpgpose.errors.InputError`, which ``mpgpose.
 into one line naming the file and field, and exit code 2.
 """
 
-from __future__ import annotations
-
+# No "from __future__ import annotations": typer would eval every option's string annotation
+# twice per command at each start (0.1 s CPU for all commands); evaluated once at import here.
 import math
 from pathlib import Path
 from typing import Annotated

@@ -1,7 +1,7 @@
 """``mpgpose estimate``: object-pose posteriors for every frame of a dataset (docs/estimate.md)."""
 
-from __future__ import annotations
-
+# No "from __future__ import annotations": typer would eval every option's string annotation
+# twice per command at each start (0.1 s CPU for all commands); evaluated once at import here.
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -126,7 +126,9 @@ def estimate_cmd(
     return run_and_report(opts)
 
 
-def _single_frame(dataset, rgb, depth, left, right, camera, scene_id, im_id) -> SingleFrame | None:
+def _single_frame(
+    dataset, rgb, depth, left, right, camera, scene_id, im_id
+) -> "SingleFrame | None":
     """The single frame the file options name (``None`` when none is given); checks they fit."""
     from ..errors import InputError
     from ..pipeline.run import SingleFrame
@@ -144,7 +146,7 @@ def _single_frame(dataset, rgb, depth, left, right, camera, scene_id, im_id) -> 
                        scene_id=scene_id, im_id=im_id[0] if im_id else 0)  # fmt: skip
 
 
-def run_and_report(opts: RunOptions) -> int:
+def run_and_report(opts: "RunOptions") -> int:
     """Run :func:`mpgpose.pipeline.run.run_estimate` and print its outcome; the exit code.
 
     A stopped run (a failed frame without ``keep_going``, an interrupt) prints one line on

@@ -5,8 +5,8 @@ metric fell short of its threshold (a regression, not a user mistake: CI can tel
 2 = user mistake (missing folder, malformed file, unknown metric in the thresholds file, ...).
 """
 
-from __future__ import annotations
-
+# No "from __future__ import annotations": typer would eval every option's string annotation
+# twice per command at each start (0.1 s CPU for all commands); evaluated once at import here.
 from pathlib import Path
 from typing import Annotated
 

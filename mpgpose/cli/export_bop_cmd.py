@@ -10,8 +10,8 @@ up to ``K`` rows, its ``K`` heaviest modes (:func:`mpgpose.mpg.modes.mixture_mod
 top-scored estimates of each object, so the second mode of a symmetric-looking object can count.
 """
 
-from __future__ import annotations
-
+# No "from __future__ import annotations": typer would eval every option's string annotation
+# twice per command at each start (0.1 s CPU for all commands); evaluated once at import here.
 import re
 from pathlib import Path
 from typing import Annotated

@@ -4,8 +4,8 @@ Writes a coefficient file (format ``mpgpose.expfit/1``) that
 :func:`mpgpose.mpg.expfit.load_coefficients` reads; see ``docs/normalizer.md``.
 """
 
-from __future__ import annotations
-
+# No "from __future__ import annotations": typer would eval every option's string annotation
+# twice per command at each start (0.1 s CPU for all commands); evaluated once at import here.
 import os
 import shlex
 import time

@@ -5,8 +5,8 @@ sample CSVs (all their samples drawn). Figures are written atomically as PNG or 
 extension of ``-o``; the same command writes the same bytes on the same machine and lock.
 """
 
-from __future__ import annotations
-
+# No "from __future__ import annotations": typer would eval every option's string annotation
+# twice per command at each start (0.1 s CPU for all commands); evaluated once at import here.
 import math
 import re
 from pathlib import Path
@@ -49,7 +49,7 @@ _PLOT_HELP = (
 )
 
 
-def _load_object_mesh(path: Path, obj_id: int | None) -> TexturedMesh:
+def _load_object_mesh(path: Path, obj_id: int | None) -> "TexturedMesh":
     """Mesh (metres) from a taught folder, a BOP models folder (+ obj_id) or a mesh file."""
     from ..objects.mesh import load_mesh
     from ..objects.model import find_models, load_model
@@ -258,7 +258,7 @@ def draw_pose_sets(
     rng: np.random.Generator,
     labels: list[str] | None,
     kinds: list[str],
-    mesh: TexturedMesh | None,
+    mesh: "TexturedMesh | None",
     image: np.ndarray | None,
     K: np.ndarray | None,
     faint: int,

@@ -1,7 +1,7 @@
 """``mpgpose synth``: render synthetic RGB-D / stereo scenes in BOP layout with ground truth."""
 
-from __future__ import annotations
-
+# No "from __future__ import annotations": typer would eval every option's string annotation
+# twice per command at each start (0.1 s CPU for all commands); evaluated once at import here.
 import enum
 from dataclasses import fields
 from pathlib import Path
