@@ -28,6 +28,10 @@ alias: declare both as optional and merge them with :func:`resolve_out`, which a
     ) -> None:
         out = resolve_out(out, out_alias)
 
+Leave ``from __future__ import annotations`` out of a command module: with it every
+``Annotated[...]`` is a string that typer evaluates twice per command at each start (about
+0.1 s CPU over all commands); quote only the names imported under ``TYPE_CHECKING``.
+
 Choices: annotate with the enum, default a member, and pass ``.value`` on to the library::
 
     source: Annotated[DepthSource, typer.Option("--source", help="...")] = DepthSource.auto
