@@ -150,6 +150,7 @@ Format = Annotated[
         "--format",
         help="Output format (default: from the output file's extension).",
         show_default=False,
+        case_sensitive=False,  # as before the choice: --format JSON is json
     ),
 ]
 MixtureIn = Annotated[Path, typer.Argument(help="Mixture file (JSON/CSV).", show_default=False)]
