@@ -372,9 +372,10 @@ def test_every_command_and_option_has_help(runs):
 
 
 # ---------------------------------------------------------------------- one CLI convention
-# Modules another change converts to the convention (issue 13); drop a name once it is done.
-_PENDING = {"depth_cmd.py", "teach_cmd.py"}
-_PENDING_COMMANDS = {"depth", "teach"}
+# Modules not yet converted to the convention (issue 13): none left; a new one may be listed
+# here while its change is under way.
+_PENDING: set[str] = set()
+_PENDING_COMMANDS: set[str] = set()
 CLI_DIR = Path(__file__).resolve().parents[1] / "mpgpose" / "cli"
 
 
