@@ -356,7 +356,7 @@ def test_stereo_sample_normals_agree_with_the_model():
     from mpgpose.io.bop import read_scene_gt
     from mpgpose.objects.model import load_model
     from mpgpose.perception.matching import match_sift
-    from mpgpose.pipeline import sift_source as ss
+    from mpgpose.pipeline import sift_matches as ss
     from mpgpose.pipeline.config import EstimateConfig
     from mpgpose.pipeline.frames import FrameConfig, SceneFrames
 
@@ -392,7 +392,7 @@ def test_stereo_sample_normals_agree_with_the_model():
 def test_plane_normals_exact_on_a_plane_and_robust_to_speckles():
     """The inverse-depth fit recovers a tilted plane's normal (exact without noise), its sd
     covers the error under noise, and a few outlying pixels do not tilt it."""
-    from mpgpose.pipeline.sift_source import plane_normals
+    from mpgpose.perception.keypoint_geometry import plane_normals
 
     K = np.array([[600.0, 0, 319.5], [0, 600.0, 239.5], [0, 0, 1]])
     n_true = np.array([0.3, -0.4, -1.0])

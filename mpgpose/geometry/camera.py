@@ -75,6 +75,11 @@ def pixel_rays(K: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def back_project(K: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Camera-frame points of pixels at given depths: ``p_cam = z K⁻¹ (u, v, 1)``.
 
+    The same point as ``z * pixel_rays(K, uv)``, computed as ``x = (u − cx − s y_n) z / fx``,
+    ``y = (v − cy) z / fy`` (``y_n`` the ray's y): the rounding of the depth-image point
+    clouds of before, on which the oriented-point search (voxel cells, PPF bins) is sensitive
+    to the last bit.
+
     Parameters
     ----------
     K : (3,3)
@@ -89,7 +94,13 @@ def back_project(K: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:
     p_cam : (..., 3)
         Points (m); ``project(K, back_project(K, uv, z)) == uv`` for ``z > 0``.
     """
-    return pixel_rays(K, uv) * np.asarray(z, float)[..., None]
+    K = np.asarray(K, float)
+    uv = np.asarray(uv, float)
+    z = np.asarray(z, float)
+    dv = uv[..., 1] - K[1, 2]
+    x = (uv[..., 0] - K[0, 2] - K[0, 1] * (dv / K[1, 1])) * z / K[0, 0]
+    y = dv * z / K[1, 1]
+    return np.stack([x, y, np.broadcast_to(z, x.shape)], axis=-1)
 
 
 def back_project_jacobian(K: np.ndarray, z: np.ndarray) -> np.ndarray:

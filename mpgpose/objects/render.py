@@ -1,9 +1,10 @@
 """CPU rendering by ray casting (Open3D ``RaycastingScene``): depth, labels, surface points, colour.
 
-Camera model: pinhole with intrinsics ``K`` (pixels), OpenCV axes (x right, y down, z forward),
-pixel centres at integer coordinates. A rendered item is a mesh with its pose ``T_cam_obj``
-(4x4, metres, ``p_cam = R p_obj + t``). Depth is the z coordinate in the camera frame (metres),
-as in BOP depth images, 0 where no surface was hit.
+Camera model: :mod:`mpgpose.geometry.camera` (pinhole with intrinsics ``K`` in pixels, skew
+included, OpenCV axes x right, y down, z forward, pixel centres at integer coordinates). A
+rendered item is a mesh with its pose ``T_cam_obj`` (4x4, metres, ``p_cam = R p_obj + t``).
+Depth is the z coordinate in the camera frame (metres), as in BOP depth images, 0 where no
+surface was hit.
 
 Colour is ``albedo * (ambient + diffuse * max(0, n . l))`` with a directional light, albedo from
 the texture (trilinear mip-mapping by the pixel's footprint on the surface) or vertex colours;
@@ -18,6 +19,11 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+# The camera model is geometry/camera.py; rays_for_pixels and project stay importable from here
+# for objects/teach.py, plots/overlay.py, objects/__init__.py and the tests.
+from ..geometry.camera import pixel_rays
+from ..geometry.camera import pixel_rays as rays_for_pixels  # noqa: F401
+from ..geometry.camera import project as project
 from .mesh import TexturedMesh
 
 if TYPE_CHECKING:
@@ -69,15 +75,6 @@ def pixel_grid(width: int, height: int, ss: int = 1) -> np.ndarray:
     return np.stack([gx, gy], axis=-1)
 
 
-def rays_for_pixels(K: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """(..., 2) pixel coordinates -> (..., 3) ray directions (camera frame) with z = 1."""
-    K = np.asarray(K, float)
-    uv = np.asarray(uv, float)
-    y = (uv[..., 1] - K[1, 2]) / K[1, 1]
-    x = (uv[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
-    return np.stack([x, y, np.ones_like(x)], axis=-1)
-
-
 _RAY_CACHE: dict = {}
 
 
@@ -88,7 +85,7 @@ def image_rays(K: np.ndarray, width: int, height: int, ss: int = 1) -> np.ndarra
     if r is None:
         if len(_RAY_CACHE) > 8:
             _RAY_CACHE.clear()
-        r = rays_for_pixels(K, pixel_grid(width, height, ss).reshape(-1, 2)).astype(np.float32)
+        r = pixel_rays(K, pixel_grid(width, height, ss).reshape(-1, 2)).astype(np.float32)
         r.setflags(write=False)
         _RAY_CACHE[key] = r
     return r
@@ -281,12 +278,6 @@ def render(
         img = cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA)
     res.rgb = img
     return res
-
-
-def project(K: np.ndarray, p_cam: np.ndarray) -> np.ndarray:
-    """(N, 3) camera-frame points -> (N, 2) pixel coordinates (x, y)."""
-    p = np.asarray(p_cam, float) @ np.asarray(K, float).T
-    return p[:, :2] / p[:, 2:3]
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..geometry.camera import back_project
 from ..geometry.quaternion import skew
 from ..geometry.surface import sample_surface
 from ..sensors.depth_check import project_surface
@@ -114,16 +115,14 @@ def model_oriented_points(
 def back_project_region(
     depth: np.ndarray, K: np.ndarray, region: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Camera-frame points ``(n,3)`` of the valid depth pixels inside ``region``, and ``uv``."""
-    H, W = depth.shape
+    """Camera-frame points ``(n,3)`` of the valid depth pixels inside ``region`` (``(H,W)`` bool;
+    None: all), and their pixels ``uv (n,2)`` (:func:`mpgpose.geometry.camera.back_project`)."""
     mask = np.isfinite(depth) & (depth > 0)
     if region is not None:
         mask &= region
     v, u = np.nonzero(mask)
-    z = depth[v, u]
-    x = (u - K[0, 2]) * z / K[0, 0]
-    y = (v - K[1, 2]) * z / K[1, 1]
-    return np.stack([x, y, z], axis=1), np.stack([u, v], axis=1).astype(float)
+    uv = np.stack([u, v], axis=1).astype(float)
+    return back_project(K, uv, depth[v, u]), uv
 
 
 def scene_oriented_points(
@@ -282,43 +281,16 @@ def ppf_vote(
         ``R (h,3,3)``, ``t (h,3)`` (``T_cam_obj``), ``votes (h,)``, ``ref (h,)`` scene
         reference index, ``model_ref (h,)`` model point index.
     """
-    M = len(model.points)
     S = scene.points
-    tree = cKDTree(S)
-    nb = tree.query_ball_point(S[ref_idx], model.max_dist)
+    nb = cKDTree(S).query_ball_point(S[ref_idx], model.max_dist)
     Rs = align_to_x(scene.normals[ref_idx])
-    scale = n_alpha / (2 * np.pi)
-    a_m = (model.alpha * scale).astype(np.float32)
+    a_m = (model.alpha * (n_alpha / (2 * np.pi))).astype(np.float32)  # α_m in bins
     tops, votes_l = [], []
     for c0 in range(0, len(ref_idx), chunk):  # chunks of reference points bound the memory
         rc = np.arange(c0, min(c0 + chunk, len(ref_idx)))
-        lens = np.array([len(nb[r]) for r in rc], int)
-        ri = np.repeat(rc, lens)
-        sj = np.concatenate([np.asarray(nb[r], int) for r in rc])
-        si = ref_idx[ri]
-        keep = si != sj
-        ri, si, sj = ri[keep], si[keep], sj[keep]
-        F, alpha_s = pair_features(S[si], scene.normals[si], S[sj], scene.normals[sj], Rs[ri])
-        keys = _quantize(F, model.dist_step, model.angle_step)
-        lo = np.searchsorted(model.keys, keys, "left")
-        cnt = np.searchsorted(model.keys, keys, "right") - lo
-        owner = np.repeat(np.arange(len(keys), dtype=np.int32), cnt)
-        e = np.arange(int(cnt.sum()), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt - lo, cnt)
-        mref = model.ref[e]
-        if allowed is not None:
-            ok = allowed[ri[owner], mref]
-            owner, e, mref = owner[ok], e[ok], mref[ok]
-        # α = α_m − α_s binned over [-π, π): bin = floor((α + π) n_alpha / 2π) mod n_alpha
-        a_s = ((np.pi - alpha_s) * scale).astype(np.float32)
-        abin = np.floor(a_m[e] + a_s[owner]).astype(np.int64) % n_alpha
-        base = (ri - c0).astype(np.int64) * (M * n_alpha)
-        acc = np.bincount(base[owner] + mref * n_alpha + abin, minlength=len(rc) * M * n_alpha)
-        acc = acc.reshape(len(rc), M * n_alpha)
-        top = np.argpartition(-acc, peaks - 1, axis=1)[:, :peaks]
-        v = np.take_along_axis(acc, top, axis=1)
-        o = np.argsort(-v, axis=1, kind="stable")
-        tops.append(np.take_along_axis(top, o, axis=1))
-        votes_l.append(np.take_along_axis(v, o, axis=1))
+        top, v = _vote_chunk(model, a_m, scene, ref_idx, nb, Rs, rc, n_alpha, allowed, peaks)
+        tops.append(top)
+        votes_l.append(v)
     r_h = np.repeat(np.arange(len(ref_idx)), peaks)
     flat = np.concatenate(tops).reshape(-1)
     votes = np.concatenate(votes_l).reshape(-1)
@@ -332,6 +304,49 @@ def ppf_vote(
     R = np.einsum("hji,hjk,hkl->hil", Rs[r_h], Rx, model.R_g[m_h])
     t = S[ref_idx[r_h]] - np.einsum("hij,hj->hi", R, model.points[m_h])
     return {"R": R, "t": t, "votes": votes, "ref": ref_idx[r_h], "model_ref": m_h}
+
+
+def _vote_chunk(
+    model: PPFModel, a_m: np.ndarray, scene: OrientedPoints, ref_idx: np.ndarray, nb: list,
+    Rs: np.ndarray, rc: np.ndarray, n_alpha: int, allowed: np.ndarray | None, peaks: int,
+) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The votes of the reference points ``rc`` (positions in ``ref_idx``) of :func:`ppf_vote`.
+
+    ``a_m (E,)``: the model pairs' ``α_m`` in α bins; ``nb``: scene neighbours of every
+    reference point; ``Rs (r,3,3)``: their alignments.
+    Returns the ``peaks`` best accumulator cells ``(len(rc), peaks)`` (``model point × n_alpha
+    + α bin``), best first, and their vote counts.
+    """
+    M = len(model.points)
+    S = scene.points
+    scale = n_alpha / (2 * np.pi)
+    c0 = rc[0]
+    lens = np.array([len(nb[r]) for r in rc], int)
+    ri = np.repeat(rc, lens)
+    sj = np.concatenate([np.asarray(nb[r], int) for r in rc])
+    si = ref_idx[ri]
+    keep = si != sj
+    ri, si, sj = ri[keep], si[keep], sj[keep]
+    F, alpha_s = pair_features(S[si], scene.normals[si], S[sj], scene.normals[sj], Rs[ri])
+    keys = _quantize(F, model.dist_step, model.angle_step)
+    lo = np.searchsorted(model.keys, keys, "left")
+    cnt = np.searchsorted(model.keys, keys, "right") - lo
+    owner = np.repeat(np.arange(len(keys), dtype=np.int32), cnt)
+    e = np.arange(int(cnt.sum()), dtype=np.int64) - np.repeat(np.cumsum(cnt) - cnt - lo, cnt)
+    mref = model.ref[e]
+    if allowed is not None:
+        ok = allowed[ri[owner], mref]
+        owner, e, mref = owner[ok], e[ok], mref[ok]
+    # α = α_m − α_s binned over [-π, π): bin = floor((α + π) n_alpha / 2π) mod n_alpha
+    a_s = ((np.pi - alpha_s) * scale).astype(np.float32)
+    abin = np.floor(a_m[e] + a_s[owner]).astype(np.int64) % n_alpha
+    base = (ri - c0).astype(np.int64) * (M * n_alpha)
+    acc = np.bincount(base[owner] + mref * n_alpha + abin, minlength=len(rc) * M * n_alpha)
+    acc = acc.reshape(len(rc), M * n_alpha)
+    top = np.argpartition(-acc, peaks - 1, axis=1)[:, :peaks]
+    v = np.take_along_axis(acc, top, axis=1)
+    o = np.argsort(-v, axis=1, kind="stable")
+    return np.take_along_axis(top, o, axis=1), np.take_along_axis(v, o, axis=1)
 
 
 def depth_support_scores(

@@ -1,6 +1,8 @@
 """Oriented surface points from depth (texture-poor objects) -> object-pose mixtures.
 
-For each object of a frame (``features: [oriented_points]`` in the config):
+For each object of a frame (``features: [oriented_points]`` in the config); steps 1-3 are the
+search of :mod:`mpgpose.perception.oriented_search` (this module unpacks the configuration for
+it, :func:`search`), steps 4-5 build the mixtures here:
 
 1. **Scene oriented points**: the depth inside the object's region, back-projected, normals by
    local PCA (towards the camera), voxel-averaged at ``voxel = oriented_voxel_frac ×
@@ -39,16 +41,16 @@ farthest-point order. ``matches`` holds one row per feature (a pair: its first p
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from ..geometry.camera import project
 from ..objects.shape_features import shape_features
 from ..objects.shape_symmetry import model_shape_symmetries
-from ..perception.geometric import (
-    back_project_region,
-    depth_support_scores,
-    icp_refine,
-    ppf_vote,
-    scene_oriented_points,
+from ..perception.oriented_search import (
+    PoseSearch,
+    alternative_matches,
+    associate,
+    choose_pairs,
+    hypothesis_search,
 )
 from ..sensors.oriented_point import pair_mixtures, point_covariance, ring_mixtures
 from .config import EstimateConfig
@@ -73,134 +75,25 @@ def prepare(frame: Frame, cfg: EstimateConfig) -> _Shared:
     return _Shared()
 
 
-def farthest_point_order(points: np.ndarray, n: int) -> np.ndarray:
-    """Indices of ``n`` points chosen by farthest-point sampling, starting nearest the centroid."""
-    n = min(int(n), len(points))
-    if n <= 0:
-        return np.zeros(0, int)
-    out = [int(np.argmin(np.linalg.norm(points - points.mean(0), axis=1)))]
-    dist = np.linalg.norm(points - points[out[0]], axis=1)
-    for _ in range(n - 1):
-        k = int(np.argmax(dist))
-        out.append(k)
-        dist = np.minimum(dist, np.linalg.norm(points - points[k], axis=1))
-    return np.asarray(out, int)
-
-
-def _fpfh_allowed(scene_f: np.ndarray, model_f: np.ndarray, k: int) -> np.ndarray:
-    """``(r, M)`` bool: model points among the ``k`` nearest FPFH neighbours of each row."""
-    M = len(model_f)
-    k = min(int(k), M)
-    _, idx = cKDTree(model_f).query(scene_f, k=k)
-    idx = np.asarray(idx).reshape(len(scene_f), k)
-    allowed = np.zeros((len(scene_f), M), bool)
-    allowed[np.arange(len(scene_f))[:, None], idx] = True
-    return allowed
-
-
-def hypothesis_search(frame: Frame, model, cfg: EstimateConfig, region) -> dict | None:
-    """Steps 1-3 of the module docstring: the verified, refined pose hypothesis.
-
-    Returns None when the region holds too few depth points, else a dict with ``R, t``
-    (``T_cam_obj``), ``score``, ``scene`` (OrientedPoints), ``shape`` (ShapeFeatures),
-    ``n_hypotheses`` and the alternatives ``alt_R, alt_t, alt_score`` of the refined set.
+def search(frame: Frame, model, cfg: EstimateConfig, region) -> tuple[PoseSearch | None, object]:
+    """Steps 1-3 of the module docstring: the model's shape features (``ShapeFeatures``: coarse
+    and dense oriented points, point-pair table, voxel) and the configuration unpacked for
+    :func:`mpgpose.perception.oriented_search.hypothesis_search` (None: too few depth points).
     """
     sf = shape_features(model, cfg.oriented_voxel_frac, cfg.oriented_fpfh_radius_frac,
                         cfg.oriented_ppf_angle_deg, cfg.oriented_ppf_max_per_bin)  # fmt: skip
     d = float(model.info.diameter)
-    vox = sf.voxel
-    scene = scene_oriented_points(frame.depth, frame.K, region, vox,
-                                  cfg.oriented_normal_radius_vox * vox,
-                                  cfg.oriented_fpfh_radius_frac * d)  # fmt: skip
-    if len(scene) < cfg.oriented_min_points:
-        return None
-    ref = np.arange(0, len(scene), max(int(cfg.oriented_ref_step), 1))
-    allowed = None
-    if cfg.oriented_fpfh_knn > 0:
-        allowed = _fpfh_allowed(scene.fpfh[ref], sf.coarse.fpfh, cfg.oriented_fpfh_knn)
-    h = ppf_vote(sf.ppf, scene, ref, n_alpha=cfg.oriented_ppf_alpha_bins, allowed=allowed,
-                 peaks=cfg.oriented_peaks)  # fmt: skip
-    tol = cfg.oriented_support_tol_m
-    w_vio = cfg.oriented_violation_weight
-    sup, vio, cover = depth_support_scores(h["R"], h["t"], sf.coarse.points, sf.coarse.normals,
-                                           frame.depth, frame.K, tol, region)  # fmt: skip
-    score = (sup - w_vio * vio) * cover
-    top = np.argsort(-score, kind="stable")[: cfg.oriented_refine]
-    P_full, _ = back_project_region(frame.depth, frame.K, region)
-    step = max(1, len(P_full) // 4000)
-    P_icp = P_full[::step]
-    Rs, ts = [], []
-    for i in top:  # a handful of ICP runs (Open3D); the voting above is batched
-        R, t = h["R"][i], h["t"][i]
-        for corr in (0.05 * d, 0.02 * d):
-            R, t, _ = icp_refine(R, t, P_icp, sf.dense.points, sf.dense.normals, corr,
-                                 cfg.oriented_icp_iterations)  # fmt: skip
-        Rs.append(R)
-        ts.append(t)
-    Rs, ts = np.asarray(Rs), np.asarray(ts)
-    s2, v2, c2 = depth_support_scores(Rs, ts, sf.dense.points, sf.dense.normals, frame.depth,
-                                      frame.K, tol, region)  # fmt: skip
-    score2 = (s2 - w_vio * v2) * c2
-    b = int(np.argmax(score2))
-    return {"R": Rs[b], "t": ts[b], "score": float(score2[b]), "scene": scene, "shape": sf,
-            "n_hypotheses": len(h["t"]), "alt_R": Rs, "alt_t": ts, "alt_score": score2}  # fmt: skip
-
-
-def associate(
-    R: np.ndarray, t: np.ndarray, scene, dense, tol: float, max_normal_deg: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Scene oriented points matched to their nearest dense model points under ``T_cam_obj``.
-
-    Returns ``scene index (a,)``, ``model index (a,)``, ``distance (a,)`` (m) of the matches
-    within ``tol`` whose normals agree within ``max_normal_deg``.
-    """
-    p_obj = (scene.points - t) @ R
-    n_obj = scene.normals @ R
-    dist, j = cKDTree(dense.points).query(p_obj, k=1)
-    cosang = np.sum(n_obj * dense.normals[j], axis=1)
-    ok = (dist < tol) & (cosang > np.cos(np.deg2rad(max_normal_deg)))
-    i = np.nonzero(ok)[0]
-    return i, j[ok], dist[ok]
-
-
-def alternative_matches(hyp: dict, scene, sf, cfg: EstimateConfig, diameter: float,
-                        si: np.ndarray, syms: list = ()) -> list[np.ndarray]:  # fmt: skip
-    """Model matches of the scene points ``si`` under up to ``oriented_hypotheses - 1`` other
-    refined hypotheses: those scoring at least ``oriented_alt_score_frac`` × the best and
-    differing from every kept pose by more than 0.1 diameter (largest displacement of the
-    model's dense points). One ``(len(si),)`` array of dense model indices (-1: unmatched) each.
-
-    ``syms``: shape symmetries whose copies of the best pose the features carry anyway; an
-    alternative near one of them is not kept (matched again, its copy would be a second,
-    slightly displaced hypothesis at the best pose).
-    """
-    n_alt = int(cfg.oriented_hypotheses) - 1
-    if n_alt <= 0 or len(hyp["alt_score"]) < 2:
-        return []
-    pts = sf.dense.points[:: max(1, len(sf.dense.points) // 200)]
-    kept = [(hyp["R"], hyp["t"])]
-    for S in syms:  # the twin T S^-1 of the best pose T: T S^-1 (S p) = T p
-        Ri = hyp["R"] @ S[:3, :3].T
-        kept.append((Ri, hyp["t"] - Ri @ S[:3, 3]))
-    out = []
-    best = hyp["score"]
-    pos = np.full(len(scene.points), -1)  # scene point -> its row in si (-1: not matched)
-    pos[si] = np.arange(len(si))
-    for h in np.argsort(-hyp["alt_score"], kind="stable"):
-        if len(out) >= n_alt or hyp["alt_score"][h] < cfg.oriented_alt_score_frac * best:
-            break
-        R, t = hyp["alt_R"][h], hyp["alt_t"][h]
-        if min(np.max(np.linalg.norm(pts @ (R - Rk).T + (t - tk), axis=1))
-               for Rk, tk in kept) <= 0.1 * diameter:  # fmt: skip
-            continue
-        kept.append((R, t))
-        a_si, a_mi, _ = associate(R, t, scene, sf.dense, cfg.oriented_assoc_tol_m,
-                                  cfg.oriented_assoc_normal_deg)  # fmt: skip
-        m = np.full(len(si), -1, int)
-        rows = pos[a_si]
-        m[rows[rows >= 0]] = a_mi[rows >= 0]
-        out.append(m)
-    return out
+    found = hypothesis_search(
+        frame.depth, frame.K, region, sf.coarse, sf.dense, sf.ppf, sf.voxel, d,
+        normal_radius=cfg.oriented_normal_radius_vox * sf.voxel,
+        fpfh_radius=cfg.oriented_fpfh_radius_frac * d, min_points=cfg.oriented_min_points,
+        ref_step=cfg.oriented_ref_step, fpfh_knn=cfg.oriented_fpfh_knn,
+        alpha_bins=cfg.oriented_ppf_alpha_bins, peaks=cfg.oriented_peaks,
+        support_tol_m=cfg.oriented_support_tol_m,
+        violation_weight=cfg.oriented_violation_weight, n_refine=cfg.oriented_refine,
+        icp_iterations=cfg.oriented_icp_iterations,
+    )  # fmt: skip
+    return found, sf
 
 
 def _symmetric_copies(syms: list, owner: np.ndarray, *arrays: np.ndarray) -> tuple:
@@ -219,24 +112,12 @@ def _symmetric_copies(syms: list, owner: np.ndarray, *arrays: np.ndarray) -> tup
     return tuple(np.concatenate(o) for o in out)
 
 
-def features(
-    frame: Frame, model, cfg: EstimateConfig, shared: _Shared, region: np.ndarray | None
-) -> FeatureSet:
-    """Object-pose mixtures of the matched oriented points of ``model`` (module docstring)."""
-    hyp = hypothesis_search(frame, model, cfg, region)
-    if hyp is None:
-        return FeatureSet.empty()
-    scene, sf = hyp["scene"], hyp["shape"]
-    si, mi, res = associate(hyp["R"], hyp["t"], scene, sf.dense, cfg.oriented_assoc_tol_m,
-                            cfg.oriented_assoc_normal_deg)  # fmt: skip
-    if len(si) < 3:
-        return FeatureSet.empty()
-    K = frame.K
-    P = scene.points[si]
-    n_cam = scene.normals[si]
-    p_obj = sf.dense.points[mi]
-    m_obj = sf.dense.normals[mi]
-    uv = (P @ K.T)[:, :2] / P[:, 2:3]
+def _noise(frame: Frame, cfg: EstimateConfig, P: np.ndarray, n_cam: np.ndarray, voxel: float):
+    """Pixels ``uv (a,2)``, covariances ``(a,3,3)`` and normal sds ``(a,)`` (rad) of the matched
+    scene points ``P (a,3)`` with normals ``n_cam``: depth sd along the normal (at least
+    ``oriented_point_sd_m``), ``oriented_tangent_sd_frac`` voxels across, all inflated by
+    ``covariance_inflation``."""
+    uv = project(frame.K, P)
     H, W = frame.depth.shape
     u = np.clip(np.rint(uv[:, 0]).astype(int), 0, W - 1)
     v = np.clip(np.rint(uv[:, 1]).astype(int), 0, H - 1)
@@ -244,49 +125,68 @@ def features(
     sd_z = np.where(np.isfinite(sd_z), sd_z, cfg.oriented_point_sd_m)
     infl = cfg.covariance_inflation
     sd_n = np.sqrt(infl) * np.maximum(sd_z, cfg.oriented_point_sd_m)
-    sd_t = np.sqrt(infl) * np.full(len(si), cfg.oriented_tangent_sd_frac * sf.voxel)
-    cov = point_covariance(n_cam, sd_n, sd_t)
-    normal_sd = np.full(len(si), np.deg2rad(cfg.oriented_normal_sd_deg) * np.sqrt(infl))
-    box = cfg.uniform_box()
-    n_feat = min(cfg.oriented_max_features, len(si))
-    order = farthest_point_order(P, n_feat)
-    n_pairs = min(cfg.oriented_pairs, len(order) // 2)
-    # pairs: the first FPS points, each with the farthest unused matched point
-    first = order[:n_pairs]
-    used = np.zeros(len(si), bool)
-    used[first] = True
-    second = []
-    for a in first:
-        dist = np.where(used, -np.inf, np.linalg.norm(P - P[a], axis=1))
-        b = int(np.argmax(dist))
-        second.append(b)
-        used[b] = True
-    second = np.asarray(second, int)
-    rings = np.array([k for k in order if not used[k]], int)
-    # alternative hypotheses: the same scene points matched under other well-scoring poses
-    syms = (model_shape_symmetries(model, cfg.shape_symmetry_tol_frac)
-            if cfg.shape_symmetries else [])  # fmt: skip
-    alt = alternative_matches(hyp, scene, sf, cfg, model.info.diameter, si, syms)
-    hp, hr = np.arange(n_pairs), np.arange(len(rings))
+    sd_t = np.sqrt(infl) * np.full(len(P), cfg.oriented_tangent_sd_frac * voxel)
+    normal_sd = np.full(len(P), np.deg2rad(cfg.oriented_normal_sd_deg) * np.sqrt(infl))
+    return uv, point_covariance(n_cam, sd_n, sd_t), normal_sd
+
+
+def _hypotheses(dense, mi, first, second, rings, alt: list, syms: list) -> tuple:
+    """Object-frame hypotheses of the pairs and rings: the best pose's matches ``mi``, those
+    under each alternative pose (``alt``: ``(a,)`` dense model index per matched point, -1
+    where unmatched) and their copies under the shape symmetries ``syms``.
+
+    Returns ``(hp, p1, m1, p2)`` (owner pair, first point, its normal, second point) and
+    ``(hr, pr, mr)`` (owner ring, point, normal).
+    """
+    p_obj, m_obj = dense.points[mi], dense.normals[mi]
+    hp, hr = np.arange(len(first)), np.arange(len(rings))
     p1, m1, p2 = p_obj[first], m_obj[first], p_obj[second]
     pr, mr = p_obj[rings], m_obj[rings]
-    for a_mi in alt:  # (len(si),) model index per matched point, -1 where unmatched
+    for a_mi in alt:
         okp = (a_mi[first] >= 0) & (a_mi[second] >= 0)
         hp = np.concatenate([hp, np.nonzero(okp)[0]])
-        p1 = np.concatenate([p1, sf.dense.points[a_mi[first][okp]]])
-        m1 = np.concatenate([m1, sf.dense.normals[a_mi[first][okp]]])
-        p2 = np.concatenate([p2, sf.dense.points[a_mi[second][okp]]])
+        p1 = np.concatenate([p1, dense.points[a_mi[first][okp]]])
+        m1 = np.concatenate([m1, dense.normals[a_mi[first][okp]]])
+        p2 = np.concatenate([p2, dense.points[a_mi[second][okp]]])
         okr = a_mi[rings] >= 0
         hr = np.concatenate([hr, np.nonzero(okr)[0]])
-        pr = np.concatenate([pr, sf.dense.points[a_mi[rings][okr]]])
-        mr = np.concatenate([mr, sf.dense.normals[a_mi[rings][okr]]])
+        pr = np.concatenate([pr, dense.points[a_mi[rings][okr]]])
+        mr = np.concatenate([mr, dense.normals[a_mi[rings][okr]]])
     if syms:  # every hypothesis also under the shape's symmetries
         hp, p1, m1, p2 = _symmetric_copies(syms, hp, p1, m1, p2)
         hr, pr, mr = _symmetric_copies(syms, hr, pr, mr)
-    mixtures, labels, rank = [], [], []
+    return (hp, p1, m1, p2), (hr, pr, mr)
+
+
+def features(
+    frame: Frame, model, cfg: EstimateConfig, shared: _Shared, region: np.ndarray | None
+) -> FeatureSet:
+    """Object-pose mixtures of the matched oriented points of ``model`` (module docstring)."""
+    hyp, sf = search(frame, model, cfg, region)
+    if hyp is None:
+        return FeatureSet.empty()
     tol = cfg.oriented_assoc_tol_m
-    if n_pairs:
-        pw = np.full(n_pairs, cfg.oriented_p_wrong)
+    si, mi, res = associate(hyp.R, hyp.t, hyp.scene, sf.dense, tol,
+                            cfg.oriented_assoc_normal_deg)  # fmt: skip
+    if len(si) < 3:
+        return FeatureSet.empty()
+    P, n_cam = hyp.scene.points[si], hyp.scene.normals[si]
+    uv, cov, normal_sd = _noise(frame, cfg, P, n_cam, sf.voxel)
+    first, second, rings = choose_pairs(P, min(cfg.oriented_max_features, len(si)),
+                                        cfg.oriented_pairs)  # fmt: skip
+    # alternative hypotheses: the same scene points matched under other well-scoring poses
+    syms = (model_shape_symmetries(model, cfg.shape_symmetry_tol_frac)
+            if cfg.shape_symmetries else [])  # fmt: skip
+    alt = alternative_matches(
+        hyp, sf.dense, si, n_alternatives=int(cfg.oriented_hypotheses) - 1,
+        alt_score_frac=cfg.oriented_alt_score_frac, assoc_tol_m=tol,
+        assoc_normal_deg=cfg.oriented_assoc_normal_deg, diameter=model.info.diameter, syms=syms,
+    )  # fmt: skip
+    (hp, p1, m1, p2), (hr, pr, mr) = _hypotheses(sf.dense, mi, first, second, rings, alt, syms)
+    box = cfg.uniform_box()
+    mixtures, labels, rank = [], [], []
+    if len(first):
+        pw = np.full(len(first), cfg.oriented_p_wrong)
         mixtures += pair_mixtures(P[first], cov[first], n_cam[first], P[second], cov[second],
                                   normal_sd[first], p1, m1, p2, pw, box, hyp_pair=hp)  # fmt: skip
         labels += [f"opair:{int(mi[a])}-{int(mi[b])}" for a, b in zip(first, second, strict=True)]
@@ -299,6 +199,6 @@ def features(
         labels += [f"opoint:{int(mi[k])}" for k in rings]
         rank += list(0.5 + 0.5 * np.arange(len(rings)) / max(len(rings), 1))
     rows = np.concatenate([first, rings]).astype(int)
-    matches = {"uv": uv[rows], "p_obj": p_obj[rows], "p_cam": P[rows],
+    matches = {"uv": uv[rows], "p_obj": sf.dense.points[mi][rows], "p_cam": P[rows],
                "kind": np.full(len(rows), KIND_ORIENTED_POINT)}  # fmt: skip
     return FeatureSet(mixtures, labels, np.asarray(rank, float), matches)

@@ -9,8 +9,9 @@ For each object of a frame:
 3. for each match, the 3-D point from the depth (median of a small window; keypoints on a depth
    discontinuity are dropped) with its covariance, the surface normal from a plane fit of the
    local depth (or the visibility-cone prior where no plane fits), and the direction of the
-   keypoint angle on that plane -> a feature-pose PG -> the object-pose mixture
-   (:mod:`mpgpose.sensors.keypoint`), with a uniform component for a wrong match.
+   keypoint angle on that plane (:mod:`mpgpose.perception.keypoint_geometry`) -> a feature-pose
+   PG -> the object-pose mixture (:mod:`mpgpose.sensors.keypoint`), with a uniform component
+   for a wrong match.
 """
 
 from __future__ import annotations
@@ -21,10 +22,6 @@ from ..sensors.keypoint import object_pose_mixtures
 from .config import EstimateConfig
 from .feature_set import KIND_SIFT, FeatureSet
 from .sift_matches import FrameKeypoints, detect_keypoints, matched_keypoints
-
-# where tests and docs/stereo.md name them (the keypoint measurement of this source)
-from .sift_matches import measure_keypoints as measure_keypoints
-from .sift_matches import plane_normals as plane_normals
 from .source_common import symmetric_hypotheses, widen
 from .types import Frame
 
