@@ -97,30 +97,56 @@ def synth_cmd(
         ),
     ] = None,
     ambient_min: Annotated[
-        float | None, typer.Option("--ambient-min", help="Ambient light range low (default 0.25).")
+        float | None,
+        typer.Option(
+            "--ambient-min",
+            help="Least ambient light weight; each frame draws it uniformly from [ambient-min, "
+            "ambient-max] (colour = albedo * (ambient + diffuse * max(0, n.l))) (default 0.25).",
+        ),
     ] = None,
     ambient_max: Annotated[
-        float | None, typer.Option("--ambient-max", help="Ambient light range high (default 0.55).")
+        float | None,
+        typer.Option("--ambient-max", help="Largest ambient light weight (default 0.55)."),
     ] = None,
     diffuse_min: Annotated[
-        float | None, typer.Option("--diffuse-min", help="Directional light low (default 0.4).")
+        float | None,
+        typer.Option(
+            "--diffuse-min",
+            help="Least directional (diffuse) light weight, drawn per frame like the ambient one "
+            "(default 0.4).",
+        ),
     ] = None,
     diffuse_max: Annotated[
-        float | None, typer.Option("--diffuse-max", help="Directional light high (default 0.9).")
+        float | None,
+        typer.Option(
+            "--diffuse-max", help="Largest directional (diffuse) light weight (default 0.9)."
+        ),
     ] = None,
     supersample: Annotated[
-        int | None, typer.Option("--supersample", help="Samples per pixel side (default 2).")
+        int | None,
+        typer.Option(
+            "--supersample", help="Colour samples per pixel side, for anti-aliasing (default 2)."
+        ),
     ] = None,
     blur_max: Annotated[
         float | None,
-        typer.Option("--blur-max", help="Largest Gaussian blur sigma, px (default 0.8)."),
+        typer.Option(
+            "--blur-max",
+            help="Largest Gaussian blur sigma, px; each frame draws it from [0, blur-max] "
+            "(default 0.8).",
+        ),
     ] = None,
     noise_min: Annotated[
         float | None,
-        typer.Option("--noise-min", help="Least image noise sigma, grey levels (default 1)."),
+        typer.Option(
+            "--noise-min",
+            help="Least additive Gaussian image noise sigma, grey levels; each frame draws it from "
+            "[noise-min, noise-max] (default 1).",
+        ),
     ] = None,
     noise_max: Annotated[
-        float | None, typer.Option("--noise-max", help="Largest image noise sigma (default 3).")
+        float | None,
+        typer.Option("--noise-max", help="Largest image noise sigma, grey levels (default 3)."),
     ] = None,
     depth: Annotated[
         bool | None, typer.Option("--depth/--no-depth", help="Write depth/ (default yes).")
@@ -136,7 +162,10 @@ def synth_cmd(
         ),
     ] = None,
     depth_noise_b: Annotated[
-        float | None, typer.Option("--depth-noise-b", help="b in 1/m (default 0.0015).")
+        float | None,
+        typer.Option(
+            "--depth-noise-b", help="Depth noise sigma = a + b z^2: b in 1/m (default 0.0015)."
+        ),
     ] = None,
     grazing_deg: Annotated[
         float | None,

@@ -57,8 +57,6 @@ from .frame_task import (
     load_models,
     reset_process,
 )
-
-# the run's names before frame_task existed (tests use them)
 from .frames import FrameConfig, SceneFrames, check_single_frame, single_frame_kind
 from .interrupts import GracefulStop, RunInterrupted
 from .regions import read_detections
