@@ -25,7 +25,7 @@ def generated_scene(scene: Path, frames: int, seed: int = 101) -> Path:
     """``scene``, with ``frames`` generated salt-box RGB-D frames rendered into it unless it
     has them (``mpgpose synth``, configs/synth_samples.yaml, object 1)."""
     if not (scene / "scene_gt.json").exists():
-        s = cli("synth", scene, "--config", ROOT / "configs/synth_samples.yaml", "--obj-id", 1,
-                "--frames", frames, "--seed", seed, "--no-progress")  # fmt: skip
+        s = cli("synth", "-o", scene, "--config", ROOT / "configs/synth_samples.yaml",
+                "--obj-id", 1, "--frames", frames, "--seed", seed, "--no-progress")  # fmt: skip
         print(f"synth: {s:.1f} s for {frames} frames")
     return scene

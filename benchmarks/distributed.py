@@ -74,7 +74,7 @@ def main() -> None:
     scene = args.work / "scene"
     if not (scene / "scene_gt.json").exists():
         t0 = time.perf_counter()
-        cli("synth", scene, "--config", ROOT / "configs/synth_samples.yaml", "--obj-id", 1,
+        cli("synth", "-o", scene, "--config", ROOT / "configs/synth_samples.yaml", "--obj-id", 1,
             "--frames", args.frames, "--seed", args.seed, "--no-progress")  # fmt: skip
         print(f"synth: {time.perf_counter() - t0:.1f} s for {args.frames} frames")
 
