@@ -168,11 +168,11 @@ def test_no_normals_wide_rotation_about_axis():
 # ---------------------------------------------------------------------- perception
 
 
-@functools.lru_cache(maxsize=1)
-def _rendered():
+@functools.lru_cache(maxsize=2)
+def _rendered(skew: float = 0.0):
     from mpgpose.objects.render import RenderItem, render
 
-    K = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
+    K = np.array([[600.0, skew, 320], [0, 600.0, 240], [0, 0, 1]])
     T = np.eye(4)
     T[:3, :3] = _rot([1.0, 0.6, 0.2], 50.0)
     T[:3, 3] = [0.0, 0.0, 0.45]
@@ -224,10 +224,13 @@ def test_lsd_finds_the_projected_model_edges_on_a_rendered_box():
     assert any(found(e, 0.2) for e in creases)
 
 
-def test_lifted_segments_lie_on_model_edges_in_3d():
+@pytest.mark.parametrize("skew", [0.0, 40.0])
+def test_lifted_segments_lie_on_model_edges_in_3d(skew):
+    """Lifted segments lie on the model's edges; with a skewed camera too (rendering and
+    lifting share geometry/camera.py, the model edges are placed by the true pose)."""
     from mpgpose.perception.edges import detect_segments, lift_segments
 
-    rgb, depth, K, T = _rendered()
+    rgb, depth, K, T = _rendered(skew)
     rng = np.random.default_rng(2)
     sd = 0.0005 + 0.0015 * depth**2
     noisy = depth + sd * rng.standard_normal(depth.shape)
@@ -242,6 +245,9 @@ def test_lifted_segments_lie_on_model_edges_in_3d():
     ang = np.degrees(np.arccos(np.abs(np.sum(s3.direction * dirs[j], axis=1))))
     on_edge = (dist.min(axis=1) < 0.004) & (ang < 4.0)
     assert on_edge.mean() >= 0.8  # the printed texture lines on the faces are rejected
+    # measured median midpoint distance: 0.83 mm (skew 0), 1.21 mm (skew 40); 2.30 mm when
+    # the lifting drops the skew (the test's power)
+    assert np.median(dist.min(axis=1)) < 0.0016
     # creases carry the bisector of the two model face normals, silhouettes one face normal
     bis = (E.normal_a + E.normal_b) @ T[:3, :3].T
     bis /= np.linalg.norm(bis, axis=1, keepdims=True)
