@@ -12,7 +12,10 @@ Linearized (narrow components): mean ``[0; R(p_X) μ_Yt + μ_Xt]``, covariance
 
 Wide components of X (rotation spread × lever arm large against the translation spread) are split
 first into narrower pieces (:mod:`mpgpose.mpg.splitting`), so the curvature of the arc that the
-lever sweeps is kept. An exactly known pose is an MPG-free argument: a tuple ``(q, t)`` or a 4×4
+lever sweeps is kept. Where both rotations are wide, the sum of the tangent-space covariances
+is too narrow (rms angle 14 % short at 45° per axis on both sides): the rotation block is
+refitted so that the quaternion second moment ``E[q qᵀ]``, which composes exactly, is matched
+(:mod:`mpgpose.mpg.rotation_moments`). An exactly known pose is an MPG-free argument: a tuple ``(q, t)`` or a 4×4
 matrix.
 """
 
@@ -33,12 +36,23 @@ from ..geometry import (
     rotate,
 )
 from .mixture import MPG, Box
+from .rotation_moments import compose_moments, fit_to_moment, quaternion_moment, sqrtm
 from .splitting import MAX_PIECES_PER_AXIS, lever_split_factors, split_components
 
 # Ratio of the lever's curvature displacement to the translation sd above which components are
 # split. KL(exact || composed) grows about as 3 ρ² unsplit (ρ 0.19: 0.10; 0.12: 0.044); at 0.05
 # it is at most 0.018 for rotation sd <= 10° and levers <= 1 m (tests/test_engine_edges.py).
 DEFAULT_SPLIT_TOLERANCE = 0.05
+
+
+# Pairs whose rotation second moments e = tr Σ_rr + |μ_r|² (Gibbs) on both sides have
+# e_X e_Y / (e_X + e_Y) above this get the quaternion moment correction (:func:`_moment_corrected`).
+# The first-order sum of the covariances underestimates the composed rotation variance by about
+# 4 times that figure (10° per axis on both sides, zero means: 5 %), so below 0.005 the error is
+# under 2 % in variance (KL < 1e-3) and the fit's cost is saved; an exactly known side never
+# needs it. The means count: split pieces sit away from their chart's origin, where Gibbs
+# composition bends most (30° ∘ 30° with a 20 cm lever: KL 0.094 with the pieces left out).
+MOMENT_CORRECTION_MIN = 0.005
 
 
 def _as_exact_pose(x) -> tuple[np.ndarray, np.ndarray] | None:
@@ -150,14 +164,48 @@ def _compose_uniform_box(X: MPG | None, Y: MPG | None, qX, tX, qY, tY) -> Box | 
     return Box(lo, hi)
 
 
+def _moment_corrected(pY, mX, SX, mY, SY, mean, cov):
+    """Replace the rotation block of composed pairs by the PG with the exact quaternion moment.
+
+    ``E[r rᵀ]`` of ``r = (p_Y* r_X p_Y) ⊗ r_Y`` follows exactly from those of X and Y
+    (:mod:`mpgpose.mpg.rotation_moments`); the fitted Gibbs covariance ``Σ*`` replaces the
+    first-order ``Σ``, and the rotation–translation block is carried by ``T = Σ*^½ Σ^-½``
+    (as if the rotation coordinates were rescaled), which keeps the translation block and
+    its conditional spread. Arrays as in :func:`compose_pair_arrays`; ``mean, cov`` are updated
+    in place for the pairs whose spreads call for it (``MOMENT_CORRECTION_MIN``).
+    """
+    hX = np.trace(SX[:, :3, :3], axis1=1, axis2=2) + np.sum(mX[:, :3] ** 2, axis=1)
+    hY = np.trace(SY[:, :3, :3], axis1=1, axis2=2) + np.sum(mY[:, :3] ** 2, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        need = np.nan_to_num(hX * hY / (hX + hY)) > MOMENT_CORRECTION_MIN
+    if not need.any():
+        return mean, cov
+    Q = np.zeros((int(need.sum()), 4, 4))
+    Q[:, 0, 0] = 1.0
+    Q[:, 1:, 1:] = np.swapaxes(quat_to_matrix(pY[need]), 1, 2)  # vector part of p_Y* r p_Y
+    MX = Q @ quaternion_moment(mX[need, :3], SX[need, :3, :3]) @ np.swapaxes(Q, 1, 2)
+    MC = compose_moments(MX, quaternion_moment(mY[need, :3], SY[need, :3, :3]))
+    c = cov[need]
+    mean_r, S = fit_to_moment(MC, mean[need, :3], c[:, :3, :3])
+    T = sqrtm(S) @ np.linalg.inv(sqrtm(c[:, :3, :3]))
+    c[:, :3, :3] = S
+    c[:, :3, 3:] = T @ c[:, :3, 3:]
+    c[:, 3:, :3] = np.swapaxes(c[:, :3, 3:], 1, 2)
+    mean[need, :3] = mean_r
+    cov[need] = c
+    return mean, cov
+
+
 def compose_pair_arrays(
     pX: np.ndarray, mX: np.ndarray, SX: np.ndarray, pY: np.ndarray, mY: np.ndarray, SY: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Compose aligned component pairs ``X_p ∘ Y_p`` (``P`` pairs, batch first).
 
     Rotation of X by unscented moments (:func:`unscented_in_rotation`), X's translation
-    linearly, Y to first order at X's rotation mean. Returns ``tangent (P,4)``, ``mean (P,6)``
-    and ``cov (P,6,6)`` in the chart at ``p_X p_Y``. Zero covariances (exact poses) are allowed.
+    linearly, Y to first order at X's rotation mean; where both rotations are wide, the
+    rotation block is then refitted to the exact quaternion moment (:func:`_moment_corrected`).
+    Returns ``tangent (P,4)``, ``mean (P,6)`` and ``cov (P,6,6)`` in the chart at ``p_X p_Y``.
+    Zero covariances (exact poses) are allowed.
     """
     RX, RY = quat_to_matrix(pX), quat_to_matrix(pY)
     a, SX_p = mX[:, :3], SX
@@ -188,6 +236,7 @@ def compose_pair_arrays(
     cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
     tangent = qmul(pX, pY)
     mean = f_mean + np.concatenate([np.zeros((n, 3)), mX[:, 3:]], axis=1)
+    mean, cov = _moment_corrected(pY, mX, SX, mY, SY, mean, cov)
     return tangent, mean, cov
 
 
