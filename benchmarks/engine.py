@@ -282,6 +282,48 @@ def bench_scaling(rng):
     return out
 
 
+def _min_time(fn, repeat: int) -> float:
+    """Least wall time of ``repeat`` runs (after one warm-up): small calls, where the median
+    mostly measures the other processes on a loaded machine."""
+    fn()
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.min(times))
+
+
+def bench_small_fusion(rng):
+    """Issue 12: the pipeline's fusions (every one 1×1 or 2×1 pairs), default settings
+    (reduction on), against one LAPACK 6×6 solve in the same process (the floor a fusion of
+    one pair cannot beat). PG×PG: two single-feature hypotheses 3° and 4 mm apart (2° and 5 mm
+    sd). 1×1 / 2×1 with uniforms: feature mixtures as the pipeline builds them (25 % wrong-match
+    uniform on a 2 m box; the 2-component side holds the hypothesis and its 180° flip).
+    Before (issue 12, one process, load 1.2): PG×PG 2.4 ms."""
+    cov = _pg_cov(2, 0.005)
+    a = mp.PG(_yaw(0), np.r_[0, 0, 0, 0.0, 0, 1.0], cov)
+    b = mp.PG(_yaw(3), np.r_[0, 0, 0, 0.004, 0, 1.0], cov)
+    box = ([-1.0, -1.0, 0.0], [1.0, 1.0, 2.0])
+    a1 = mp.MPG.from_weights(a.tangent, a.mean, a.cov, [0.75], 0.25, box)
+    b1 = mp.MPG.from_weights(b.tangent, b.mean, b.cov, [0.75], 0.25, box)
+    flip = mp.geometry.qmul(_yaw(0), mp.geometry.quat_from_axis_angle(np.r_[1.0, 0, 0], np.pi))
+    a2 = mp.MPG.from_weights(np.stack([a.tangent[0], flip]), np.repeat(a.mean, 2, axis=0),
+                             np.repeat(a.cov, 2, axis=0), [0.5, 0.25], 0.25, box)  # fmt: skip
+    for m in (a, b, a1, b1, a2):
+        m.log_z  # noqa: B018
+    S = np.eye(6)[None] * 2.0 + 0.1
+    rhs = np.ones((1, 6, 1))
+    t_solve = _min_time(lambda: np.linalg.solve(S, rhs), 2000)
+    out = {"solve_6x6_us": 1e6 * t_solve}
+    for name, (x, y) in (("pgxpg", (a, b)), ("1x1_uniform", (a1, b1)),
+                         ("2x1_uniform", (a2, b1))):  # fmt: skip
+        t = _min_time(lambda x=x, y=y: mp.fuse(x, y), 300)
+        out[f"{name}_ms"] = 1e3 * t
+        out[f"{name}_ratio_to_solve"] = t / t_solve
+    return out
+
+
 def main() -> None:
     rng = np.random.default_rng(2026)
     print(f"# mpgpose engine benchmark — {platform.processor() or platform.machine()}, "
@@ -292,6 +334,7 @@ def main() -> None:
            "uniform_x_pg": bench_uniform_product(rng),
            "fusion_distance": bench_fusion_distance(rng),
            "lever_and_inverse": bench_lever_and_inverse(rng),
+           "small_fusion": bench_small_fusion(rng),
            "scaling": bench_scaling(rng)}  # fmt: skip
     for group, vals in res.items():
         print(f"\n[{group}]")

@@ -1,8 +1,8 @@
 """Batched small dense linear algebra (n ≤ 6) vectorized over the batch axis.
 
 Inputs are ``(P, n, n)`` symmetric positive-definite where stated. :func:`cholesky` uses
-LAPACK (``numpy.linalg``) and falls back on a column loop over the whole batch, which gives NaN
-rows for matrices that are not positive definite instead of failing the batch. The triangular
+LAPACK (the gufunc behind ``numpy.linalg``) and gives NaN rows for matrices that are not
+positive definite instead of failing the batch. The triangular
 solves use ``numpy.linalg.solve`` for small batches (its per-call overhead is lowest there)
 and a column loop over the batch for large ones (one LAPACK call per matrix dominates there).
 """
@@ -13,14 +13,52 @@ import numpy as np
 
 _SMALL_BATCH = 256  # below this, numpy.linalg.solve beats the column loop (benchmarked)
 
+# The gufuncs behind numpy.linalg: one LAPACK call per batch and a NaN result for each matrix
+# that fails (not PD, singular), without numpy.linalg's checks and its raise-on-failure error
+# state (~40 µs per call, as much as the work on the 1- and 2-pair batches of the pipeline).
+try:
+    from numpy.linalg import _umath_linalg as _gufuncs
+except ImportError:  # pragma: no cover - numpy without it: the public functions below
+    _gufuncs = None
+
 
 def cholesky(A: np.ndarray) -> np.ndarray:
     """Lower Cholesky factors of SPD matrices ``(P,n,n)``; NaN rows where not positive definite."""
     A = np.asarray(A, dtype=float)
+    if _gufuncs is not None and A.ndim >= 2:
+        with np.errstate(invalid="ignore"):
+            return cholesky_nan(A)
     try:
         return np.linalg.cholesky(A)
     except np.linalg.LinAlgError:  # some matrix is not PD: factor column by column, NaN there
         return _cholesky_columns(A)
+
+
+def cholesky_nan(A: np.ndarray) -> np.ndarray:
+    """:func:`cholesky` for float arrays ``(P,n,n)``, a NaN factor where not positive definite.
+
+    The bare LAPACK gufunc: call it under ``np.errstate(invalid="ignore")`` (a failed matrix
+    otherwise gives a RuntimeWarning).
+    """
+    if _gufuncs is None:  # pragma: no cover
+        try:
+            return np.linalg.cholesky(A)
+        except np.linalg.LinAlgError:
+            return _cholesky_columns(A)
+    return _gufuncs.cholesky_lo(A, signature="d->d")
+
+
+def inv_nan(A: np.ndarray) -> np.ndarray:
+    """Inverses of float matrices ``(P,n,n)``, NaN where singular; see :func:`cholesky_nan`."""
+    if _gufuncs is None:  # pragma: no cover
+        out = np.full(A.shape, np.nan)
+        for i, a in enumerate(A):
+            try:
+                out[i] = np.linalg.inv(a)
+            except np.linalg.LinAlgError:
+                pass
+        return out
+    return _gufuncs.inv(A, signature="d->d")
 
 
 def _cholesky_columns(A: np.ndarray) -> np.ndarray:
@@ -86,7 +124,12 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b = np.asarray(b, dtype=float)
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    c0 = a1 * b2 - a2 * b1
+    out = np.empty(c0.shape + (3,))  # (np.stack costs more than the arithmetic here)
+    out[..., 0] = c0
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def inv3(M: np.ndarray) -> np.ndarray:
@@ -109,8 +152,10 @@ def logsumexp(a: np.ndarray, axis: int | None = None) -> np.ndarray | float:
     a = np.asarray(a, dtype=float)
     if a.size == 0:
         return -np.inf if axis is None else np.full(np.delete(a.shape, axis), -np.inf)
-    m = np.max(a, axis=axis, keepdims=True)
+    m = a.max(axis=axis, keepdims=True)
     m = np.where(np.isfinite(m), m, 0.0)
-    with np.errstate(divide="ignore"):
-        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
-    return float(out.reshape(())) if axis is None else np.squeeze(out, axis=axis)
+    s = np.exp(a - m).sum(axis=axis, keepdims=True)
+    # log 0 = -inf without a divide warning (and without an error-state context: its cost
+    # is that of the whole sum on these arrays)
+    out = np.log(s, out=np.full(s.shape, -np.inf), where=s != 0) + m
+    return float(out.reshape(())) if axis is None else out.squeeze(axis=axis)

@@ -96,3 +96,27 @@ def test_fuse_many_and_mixture_pairs():
     best = np.argmax(F.weights)
     assert np.rad2deg(quat_distance(F.tangent[best], yaw(118))) < 3
     assert F.weights[best] > 0.95
+
+
+def test_fast_chart_maps_and_nan_linalg_match_references():
+    """The few-call chart maps of fusion against mpgpose.geometry, the bare LAPACK gufuncs
+    against numpy.linalg (NaN exactly where a matrix is not PD / singular)."""
+    from mpgpose import linalg as la
+    from mpgpose.geometry import canonical, from_chart, skew, to_chart
+    from mpgpose.mpg.fastchart import from_chart_fast, skew_fast, to_chart_fast
+
+    rng = np.random.default_rng(14)
+    p, q = canonical(rng.standard_normal((7, 4))), canonical(rng.standard_normal((7, 4)))
+    x = rng.standard_normal((7, 3))
+    assert np.allclose(from_chart_fast(p, x), from_chart(p, x), rtol=0, atol=1e-14)
+    assert np.allclose(to_chart_fast(p, q), to_chart(p, q), rtol=1e-12, atol=1e-12)
+    assert np.array_equal(skew_fast(x), skew(x))
+    A = rng.standard_normal((4, 6, 6))
+    S = A @ np.swapaxes(A, 1, 2) + 0.1 * np.eye(6)
+    S[2] = -S[2]  # not positive definite
+    with np.errstate(invalid="ignore"):
+        L, inv = la.cholesky_nan(S), la.inv_nan(np.concatenate([S, np.zeros((1, 6, 6))]))
+    ok = [0, 1, 3]
+    assert np.isnan(L[2]).all() and np.allclose(L[ok], np.linalg.cholesky(S[ok]))
+    assert np.allclose(inv[:4], np.linalg.inv(S)) and np.isnan(inv[4]).all()
+    assert np.isnan(la.cholesky(S)[2]).all()

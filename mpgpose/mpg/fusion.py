@@ -31,8 +31,8 @@ import numpy as np
 
 from .. import linalg as la
 from ..errors import ValidationError
-from ..geometry import chart_change_jacobian, from_chart, quat_distance, skew, to_chart
 from ..linalg import logsumexp
+from .fastchart import CONJ_LEFT, from_chart_fast, skew_fast, to_chart_fast
 from .mixture import LOG_PI2, MPG, Box
 from .normalization import log_normalizer
 from .recenter import recenter_arrays
@@ -45,103 +45,133 @@ LAPLACE_MAX_DECREMENT = 0.1
 LAPLACE_NEWTON_STEPS = 4
 
 
-def _into_chart(r, tS, mS, SS):
-    """Side ``S`` written in the chart at ``r``, its chart change linearized at ``r`` itself.
+# The pipeline fuses 1×1 and 2×1 pairs, so every numpy call counts, not the flops: the geometry
+# is a few matmuls (mpgpose.mpg.fastchart), LAPACK is called through its bare gufuncs
+# (mpgpose.linalg.cholesky_nan / inv_nan), and the whole call runs under one np.errstate.
+_I3 = np.eye(3)
+_I6 = np.eye(6)
+# Inside fuse_pairs the coordinates are ordered [t; x] (translation first, rotation last): the
+# last 3×3 block of the Cholesky factor of the Hessian is then the factor of the rotation's
+# profile Hessian (P_xx)⁻¹ (the Schur complement), which the Newton decrement needs.
+_PERM = np.array([3, 4, 5, 0, 1, 2])  # its own inverse
+# Gauss–Newton has converged once every pair's rotation step is below this decrement² (0.001 sd).
+# From the second round on, the Laplace step is evaluated at the same linearization (one more
+# matrix in the batch): where Gauss–Newton has converged there, the Newton steps to the Laplace
+# mode start from it (0.001 sd from the Gauss–Newton mean, where they started before), and
+# neither another Gauss–Newton round nor another evaluation is needed.
+_GN_DECREMENT = 1e-6
 
-    ``x_S = g(e, x)`` with ``e = x_S(r)``; at ``x = 0`` (the point ``r``) the map is
-    ``e + J x``, so ``N_S(e + J x, t) = |det J|⁻¹ N([x; t]; [J⁻¹(μ_Sr − e); μ_St], T Σ_S Tᵀ)``
-    with ``T = blkdiag(J⁻¹, I₃)``. Returns ``mean (P,6)``, ``cov (P,6,6)``, ``log|det J| (P,)``.
+
+def _sides(tA, mA, SA, tB, mB, SB):
+    """What every linearization of both sides needs, computed once per call of fuse_pairs.
+
+    Side axis first (``0``: A, ``1``: B), coordinates ``[t; x]``: ``L(t*) (2,P,4,4)``,
+    ``−μ (2,P,6)``, ``Σ⁻¹ (2,P,6,6)`` and ``log|Σ_A| + log|Σ_B| (P,)``.
     """
-    e = to_chart(tS, r)
-    J = chart_change_jacobian(e, np.zeros_like(e))
-    Jinv = la.inv3(J)
-    m = np.concatenate([np.einsum("pij,pj->pi", Jinv, mS[:, :3] - e), mS[:, 3:]], axis=1)
-    S = np.empty_like(SS)
-    S[:, :3, :3] = Jinv @ SS[:, :3, :3] @ np.swapaxes(Jinv, 1, 2)
-    S[:, :3, 3:] = Jinv @ SS[:, :3, 3:]
-    S[:, 3:, :3] = np.swapaxes(S[:, :3, 3:], 1, 2)
-    S[:, 3:, 3:] = SS[:, 3:, 3:]
-    return m, S, np.log(np.abs(la.det3(J)))
+    P = tA.shape[0]
+    t, mu, S = np.empty((2, P, 4)), np.empty((2, P, 6)), np.empty((2, P, 6, 6))
+    t[0], t[1], mu[0], mu[1], S[0], S[1] = tA, tB, mA, mB, SA, SB
+    log_det = 2.0 * np.log(la.cholesky_nan(S).diagonal(axis1=-2, axis2=-1)).sum(axis=(0, 2))
+    s_inv = la.inv_nan(S)[:, :, _PERM[:, None], _PERM]
+    return (t @ CONJ_LEFT).reshape(2, P, 4, 4), -mu[:, :, _PERM], s_inv, log_det
 
 
-def _product_at(r, tA, mA, SA, tB, mB, SB):
-    """Both sides in the chart at ``r`` and their Gaussian product; see the module docstring.
+def _subset(pre, idx):
+    """The pairs ``idx`` of :func:`_sides`' arrays."""
+    lc, neg_mu, s_inv, log_det = pre
+    return lc[:, idx], neg_mu[:, idx], s_inv[:, idx], log_det[idx]
 
-    Returns the posterior ``mean (P,6)``, ``cov (P,6,6)`` in the chart at ``r`` and
-    ``log(N(m1; m2, S1+S2) |det J_A det J_B|⁻¹)`` ``(P,)``.
+
+def _quadratic_at(r, pre, gn: bool = True, exact: bool = False):
+    """Product of both sides in the chart at ``r (P,4)``: its local Gaussian and mass.
+
+    Side ``S`` at the chart point ``y = [t; x]`` has coordinates ``y_S = [t; ψ(x)]``,
+    ``ψ(x) = g(e, x)``, ``e = x_S(r)``. With ``ρ = Σ⁻¹ (y_S(0) − μ)``, ``−log N_S`` has value
+    ``f0 = ½ (y_S(0) − μ)ᵀ ρ``, gradient ``Tᵀ ρ`` and Gauss–Newton Hessian ``Tᵀ Σ⁻¹ T``
+    (``T = blkdiag(I₃, ∂ψ)``, ``∂ψ = I + [e]× + e eᵀ`` at ``x = 0``): with it (``gn``) the
+    product is the Gaussian product of both sides linearized at ``r``. The exact Hessian
+    (``exact``) adds ``Σ_k ρ_k ∇²ψ_k``, ``∂²ψ_k/∂x_i∂x_j = M_ki e_j + M_kj e_i + 2 e_k e_i e_j``
+    (``M = I + [e]×``): the Laplace step. Both: one batch, Gauss–Newton rows first.
+
+    Returns, coordinates ``[t; x]``, ``mean (n,6)``, ``cov (n,6,6)`` (the step ``−H⁻¹g`` and
+    ``H⁻¹``), the log mass ``log ∫ N_A N_B`` over the chart's coordinates of the quadratic
+    model (the normalizer ``Z(mean, cov)`` not included) and the rotation's Newton
+    decrement² ``m_xᵀ (P_xx)⁻¹ m_x`` (0 at the mode); ``n = P`` or ``2P``. NaN where ``H``
+    is not positive definite.
     """
-    m1, S1, ld1 = _into_chart(r, tA, mA, SA)
-    m2, S2, ld2 = _into_chart(r, tB, mB, SB)
-    L = la.cholesky(S1 + S2)
-    # Gain: m = m1 + S1 S⁻¹ (m2 − m1), P = S1 − S1 S⁻¹ S1, with S = S1 + S2 = L Lᵀ.
-    W = la.solve_lower(L, S1)  # L⁻¹ S1
-    z = la.solve_lower(L, m2 - m1)  # L⁻¹ (m2 − m1)
-    m = m1 + np.einsum("pji,pj->pi", W, z)
-    P = S1 - np.swapaxes(W, 1, 2) @ W
-    P = 0.5 * (P + np.swapaxes(P, 1, 2))
-    log_overlap = (
-        -0.5 * np.sum(z * z, axis=1)
-        - np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
-        - 3.0 * _LOG_2PI
-    )
-    return m, P, log_overlap - ld1 - ld2
+    lc, neg_mu, s_inv, log_det = pre
+    u = lc @ r[:, :, None]  # t_S* ⊗ r, (2,P,4,1)
+    e = u[..., 1:, 0] / u[..., :1, 0]  # x_S(r), (2,P,3)
+    sk = skew_fast(e)
+    ee = e[..., :, None] * e[..., None, :]
+    res = neg_mu.copy()
+    res[..., 3:] += e
+    rho = (s_inv @ res[..., None])[..., 0]
+    T = np.zeros(s_inv.shape)
+    T[..., :3, :3] = _I3
+    T[..., 3:, 3:] = _I3 + sk + ee
+    Tt = T.swapaxes(-1, -2)
+    H = Tt @ s_inv @ T
+    H = H[0] + H[1]
+    g = (Tt @ rho[..., None])[..., 0]
+    g = g[0] + g[1]
+    f = 0.5 * (res * rho).sum(axis=(0, 2))
+    blocks = [H] if gn else []
+    if exact:
+        rr = rho[..., 3:]
+        me = rr + (rr[..., None, :] @ sk)[..., 0, :]  # Σ_k ρ_k M_ki
+        c = me[..., :, None] * e[..., None, :]
+        c = c + c.swapaxes(-1, -2) + 2.0 * (rr * e).sum(axis=-1)[..., None, None] * ee
+        He = H.copy()
+        He[:, 3:, 3:] += c[0] + c[1]
+        blocks.append(He)
+    if len(blocks) == 2:
+        H, g, f, log_det = (np.concatenate([x, x]) for x in (H, g, f, log_det))
+        H[len(f) // 2 :] = He
+    else:
+        H = blocks[0]
+    return _gaussian(H, g, f, log_det)
 
 
-def _side_terms(r, tS, mS, SS):
-    """Exact local quadratic of ``−log N_S`` in the chart at ``r`` around ``y = 0``.
-
-    ``y_S(y) = [ψ(x); t]`` with ``ψ(x) = g(e, x)``, ``e = x_S(r)``. With ``ρ = Σ⁻¹ (y_S(0) − μ)``:
-    value ``f0 = ½ (y_S(0) − μ)ᵀ ρ``, gradient ``Tᵀ ρ``, Hessian ``Tᵀ Σ⁻¹ T + Σ_k ρ_k ∇²ψ_k``
-    (``T = blkdiag(∂ψ, I₃)``), with ``∂²ψ_k/∂x_i∂x_j = M_ki e_j + M_kj e_i + 2 e_k e_i e_j`` at
-    ``x = 0`` (``M = I + [e]×``). Also returns ``log det Σ``.
-    """
-    e = to_chart(tS, r)
-    P = len(e)
-    M = np.eye(3) + skew(e)
-    J = M + e[:, :, None] * e[:, None, :]
-    L = la.cholesky(SS)
-    res = np.concatenate([e - mS[:, :3], -mS[:, 3:]], axis=1)
-    rho = la.cho_solve(L, res)
-    f0 = 0.5 * np.sum(res * rho, axis=1)
-    T = np.zeros((P, 6, 6))
-    T[:, :3, :3] = J
-    T[:, 3:, 3:] = np.eye(3)
-    grad = np.einsum("pji,pj->pi", T, rho)
-    Sinv_T = la.cho_solve(L, T)
-    H = np.swapaxes(T, 1, 2) @ Sinv_T
-    # Σ_k ρ_k (M_ki e_j + M_kj e_i + 2 e_k e_i e_j)
-    Me = np.einsum("pk,pki->pi", rho[:, :3], M)  # Σ_k ρ_k M_ki
-    curv = Me[:, :, None] * e[:, None, :]
-    curv = curv + np.swapaxes(curv, 1, 2)
-    curv += 2.0 * np.sum(rho[:, :3] * e, axis=1)[:, None, None] * (e[:, :, None] * e[:, None, :])
-    H[:, :3, :3] += curv
-    return f0, grad, H, 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+def _gaussian(H, g, f, log_det_s):
+    """Mean ``−H⁻¹g``, covariance ``H⁻¹``, log mass and rotation decrement² (see
+    :func:`_quadratic_at`) of ``exp(−f − gᵀy − ½ yᵀHy)`` times both sides' normalizers."""
+    L = la.cholesky_nan(H)  # NaN where H is not positive definite
+    cov = la.inv_nan(H)
+    m = -(cov @ g[:, :, None])[:, :, 0]
+    w = (L[:, 3:, 3:].swapaxes(1, 2) @ m[:, 3:, None])[:, :, 0]  # L_xxᵀ m_x
+    log_det_h = 2.0 * np.log(L.diagonal(axis1=1, axis2=2)).sum(axis=1)
+    log_mass = -f - 0.5 * (g * m).sum(axis=1) - 0.5 * (log_det_h + log_det_s) - 3.0 * _LOG_2PI
+    return m, cov, log_mass, (w * w).sum(axis=1)
 
 
-def _laplace_at(r, tA, mA, SA, tB, mB, SB):
-    """Laplace step of the exact pair product in the chart at ``r`` (near the mode).
+def _finite(m, P, lm):
+    return np.isfinite(lm) & np.isfinite(m).all(axis=1) & np.isfinite(P).all(axis=(1, 2))
 
-    Returns ``mean (P,6)``, ``cov (P,6,6)`` and ``log ∫ N_A N_B`` over the chart's coordinates
-    (the normalizer ``Z(mean, cov)`` not included); NaN where the Hessian is not positive
-    definite (the caller keeps the Gauss–Newton result there).
-    """
-    fa, ga, Ha, lda = _side_terms(r, tA, mA, SA)
-    fb, gb, Hb, ldb = _side_terms(r, tB, mB, SB)
-    H = 0.5 * ((Ha + Hb) + np.swapaxes(Ha + Hb, 1, 2))
-    L = la.cholesky(H)
-    g = ga + gb
-    m = -la.cho_solve(L, g)
-    P = la.cho_solve(L, np.broadcast_to(np.eye(6), H.shape))
-    P = 0.5 * (P + np.swapaxes(P, 1, 2))
-    log_det_h = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
-    # Newton decrement² of the rotation (t enters exactly quadratically and is solved for):
-    # the step's Mahalanobis length under the profile Hessian (P_rr)⁻¹; 0 at the mode.
-    step = m[:, :3]
-    decrement = np.einsum("pi,pi->p", step, la.cho_solve(la.cholesky(P[:, :3, :3]), step))
-    log_mass = (
-        -(fa + fb) - 0.5 * np.sum(g * m, axis=1) - 3.0 * _LOG_2PI - 0.5 * (log_det_h + lda + ldb)
-    )
-    return m, P, log_mass, decrement
+
+def _mean_rotation(t, m):
+    """``from_chart(t, m[:, :3])``; ``t`` itself for re-centred components (exactly equal)."""
+    return from_chart_fast(t, m[:, :3]) if m[:, :3].any() else t
+
+
+def _mean_rotations(tA, mA, SA, tB, mB, SB):
+    """Mean rotations ``qa, qb (P,4)``, the Gibbs vector ``u`` of ``qa⁻¹ qb`` (inf only
+    exactly 180° apart), their angle ``θ ∈ [0, π]`` and the fraction ``λ_B / (λ_A + λ_B)``."""
+    qa, qb = _mean_rotation(tA, mA), _mean_rotation(tB, mB)
+    u = to_chart_fast(qa, qb)
+    theta = 2.0 * np.arctan(np.sqrt((u * u).sum(axis=1)))
+    lam_a = 3.0 / SA[:, :3, :3].trace(axis1=1, axis2=2)
+    lam_b = 3.0 / SB[:, :3, :3].trace(axis1=1, axis2=2)
+    return qa, u, theta, lam_b / (lam_a + lam_b)
+
+
+def _start_from(qa, u, theta, frac, long_way: bool) -> np.ndarray:
+    """The point ``frac`` of the way along the geodesic from ``qa`` (see start_rotation)."""
+    n = np.tan(0.5 * theta)[:, None]
+    axis = np.where(n > 0, u / np.where(n > 0, n, 1.0), np.array([1.0, 0.0, 0.0]))
+    axis = np.where(np.isfinite(axis), axis, np.array([1.0, 0.0, 0.0]))
+    angle = theta - 2.0 * np.pi if long_way else theta
+    return from_chart_fast(qa, axis * np.tan(0.5 * frac * angle)[:, None])
 
 
 def start_rotation(tA, mA, SA, tB, mB, SB, long_way: bool = False) -> np.ndarray:
@@ -152,18 +182,94 @@ def start_rotation(tA, mA, SA, tB, mB, SB, long_way: bool = False) -> np.ndarray
     way round (angle ``θ − 2π``): two PGs far apart (wide, near 180°) have a product with two
     modes, one on each arc.
     """
-    qa, qb = from_chart(tA, mA[:, :3]), from_chart(tB, mB[:, :3])
-    u = to_chart(qa, qb)  # Gibbs vector of qa⁻¹ qb (inf only exactly 180° apart)
-    n = np.linalg.norm(u, axis=1, keepdims=True)
-    axis = np.where(n > 0, u / np.where(n > 0, n, 1.0), np.array([1.0, 0.0, 0.0]))
-    axis = np.where(np.isfinite(axis), axis, np.array([1.0, 0.0, 0.0]))
-    theta = 2.0 * np.arctan(n)
-    if long_way:
-        theta = theta - 2.0 * np.pi
-    lam_a = 3.0 / np.trace(SA[:, :3, :3], axis1=1, axis2=2)
-    lam_b = 3.0 / np.trace(SB[:, :3, :3], axis1=1, axis2=2)
-    f = (lam_b / (lam_a + lam_b))[:, None]
-    return from_chart(qa, axis * np.tan(0.5 * f * theta))
+    with np.errstate(all="ignore"):
+        return _start_from(*_mean_rotations(tA, mA, SA, tB, mB, SB), long_way)
+
+
+def _gauss_newton(r, pre, iterations, log_prior, gate):
+    """Gauss–Newton rounds from ``r``; pairs gated after the first (see fuse_pairs).
+
+    From the second round on, the Laplace step is evaluated at the same linearization (see
+    ``_GN_DECREMENT``). Returns the kept pairs' indices and :func:`_sides` arrays, the last
+    chart point, the Gauss–Newton product there ``(m, P, log_mass)`` and the Laplace step
+    there (``None`` when not evaluated or Gauss–Newton has not converged).
+    """
+    m, P, lm, dec = _quadratic_at(r, pre)
+    ok = _finite(m, P, lm)
+    score = lm + (0.0 if log_prior is None else log_prior)
+    if ok.any():
+        ok &= score >= np.max(score[ok]) - gate
+    idx = np.nonzero(ok)[0]
+    if idx.size < len(ok):
+        r, m, P, lm, dec, pre = r[idx], m[idx], P[idx], lm[idx], dec[idx], _subset(pre, idx)
+    lap = None
+    for _ in range(max(1, iterations) - 1):
+        if idx.size == 0 or not np.any(dec > _GN_DECREMENT):
+            break  # converged: the chart is at the mode; another round changes nothing
+        # Move the chart to the posterior mean and linearize both sides there again.
+        r = from_chart_fast(r, m[:, 3:])
+        n = len(r)
+        mm, PP, ll, dd = _quadratic_at(r, pre, gn=True, exact=True)
+        m, P, lm, dec = mm[:n], PP[:n], ll[:n], dd[:n]
+        lap = mm[n:], PP[n:], ll[n:], dd[n:]
+    if np.any(dec > _GN_DECREMENT):
+        lap = None  # not converged: the Laplace step starts from the Gauss–Newton mean
+    return idx, pre, r, (m, P, lm), lap
+
+
+def _laplace(r, gn, lap, pre):
+    """Newton steps with the exact Hessian, and the Laplace approximation where they converged
+    (decrement² ≤ LAPLACE_MAX_DECREMENT); the Gauss–Newton product ``gn`` at ``r`` elsewhere.
+
+    ``lap``: the Laplace step already evaluated at ``r`` (else it starts at the Gauss–Newton
+    mean). Gauss–Newton ignores the curvature of the chart changes weighted by the residuals
+    (each side's mean is some sd away from the mode); the Laplace step at the mode adds it.
+    Where Gauss–Newton has not reached the mode (pairs many sd apart, e.g. a wrong match
+    against the truth) the quadratic extrapolation ½ gᵀH⁻¹g can add thousands of nats to a
+    pair that has none: the Gauss–Newton result is kept there.
+    """
+    m, P, lm = gn
+    rl = r
+    if lap is None:
+        rl = from_chart_fast(r, m[:, 3:])
+        lap = _quadratic_at(rl, pre, gn=False, exact=True)
+    ml, Pl, lml, dec = lap
+    for _ in range(LAPLACE_NEWTON_STEPS - 1):
+        if not np.any(dec > LAPLACE_MAX_DECREMENT):
+            break
+        rl = np.where(np.isfinite(ml[:, 3:]).all(axis=1, keepdims=True),
+                      from_chart_fast(rl, ml[:, 3:]), rl)  # fmt: skip
+        ml, Pl, lml, dec = _quadratic_at(rl, pre, gn=False, exact=True)
+    use = _finite(ml, Pl, lml) & (dec <= LAPLACE_MAX_DECREMENT)
+    if use.all():
+        return rl, ml, Pl, lml
+    r, m, P, lm = r.copy(), m.copy(), P.copy(), lm.copy()
+    r[use], m[use], P[use], lm[use] = rl[use], ml[use], Pl[use], lml[use]
+    return r, m, P, lm
+
+
+def _fuse_pairs(tA, mA, SA, tB, mB, SB, iterations, log_prior, gate, start):
+    """:func:`fuse_pairs` without its error state (the caller sets all="ignore")."""
+    n_pairs = tA.shape[0]
+    tangent = (tA if start is None else start).copy()
+    mean, cov = mA.copy(), SA.copy()
+    log_mass, log_z = np.full(n_pairs, -np.inf), np.zeros(n_pairs)
+    # Start from the data (never the identity): a given start, else between the means.
+    if start is None:
+        start = _start_from(*_mean_rotations(tA, mA, SA, tB, mB, SB), long_way=False)
+    pre = _sides(tA, mA, SA, tB, mB, SB)
+    idx, pre, r, gn, lap = _gauss_newton(start, pre, iterations, log_prior, gate)
+    if idx.size == 0:
+        return tangent, mean, cov, log_mass, log_z
+    r, m, P, lm = _laplace(r, gn, lap, pre)
+    lz = log_normalizer(m[:, 3:], P[:, 3:, 3:])
+    lm = lm + lz
+    good = _finite(m, P, lm)
+    idx, P = idx[good], P[good][:, _PERM[:, None], _PERM]  # back to [x; t]
+    tangent[idx], mean[idx] = r[good], m[good][:, _PERM]
+    log_mass[idx], log_z[idx] = lm[good], lz[good]
+    cov[idx] = 0.5 * (P + P.swapaxes(1, 2))
+    return tangent, mean, cov, log_mass, log_z
 
 
 def fuse_pairs(
@@ -185,7 +291,8 @@ def fuse_pairs(
     tA, mA, SA, tB, mB, SB
         Tangent points ``(P,4)``, means ``(P,6)``, covariances ``(P,6,6)`` of both sides.
     iterations
-        Linearization rounds (1 = both sides linearized at A's mean rotation).
+        Most Gauss–Newton linearization rounds (1 = both sides linearized at the start
+        only); they stop once every pair's step is below 0.001 sd.
     log_prior
         ``(P,)`` log of ``w_A w_B / (Z_A Z_B)`` per pair, used only for gating.
     gate
@@ -204,84 +311,89 @@ def fuse_pairs(
     cov : (P,6,6)
         Posterior covariance.
     log_mass : (P,)
-        ``log(N(m1; m2, S1+S2) |det J_A det J_B|⁻¹ Z(m, S))`` — the pair's unnormalized log
-        mass before the input weights and normalizers; ``-inf`` for gated pairs and pairs that
-        cannot overlap.
+        ``log(∫ N_A N_B Z(m, S))`` over the chart — the pair's unnormalized log mass before
+        the input weights and normalizers; ``-inf`` for gated pairs and pairs that cannot
+        overlap.
     log_z : (P,)
         ``log Z`` of the posterior components (0 where the mass is ``-inf``).
     """
-    n_pairs = tA.shape[0]
-    tangent = tA.copy() if start is None else start.copy()
-    m = mA.copy()
-    P = SA.copy()
-    log_mass = np.full(n_pairs, -np.inf)
-    log_z = np.zeros(n_pairs)
     with np.errstate(all="ignore"):
-        # Start from the data (never the identity): a given start, else between the means.
-        r = start_rotation(tA, mA, SA, tB, mB, SB) if start is None else start
-        m1, P1, lm1 = _product_at(r, tA, mA, SA, tB, mB, SB)
-        ok = np.isfinite(lm1) & np.isfinite(m1).all(axis=1) & np.isfinite(P1).all(axis=(1, 2))
-        score = lm1 + (0.0 if log_prior is None else log_prior)
-        if ok.any():
-            ok &= score >= np.max(score[ok]) - gate
-        idx = np.nonzero(ok)[0]
-        ri, mi, Pi, lmi = r[idx], m1[idx], P1[idx], lm1[idx]
-        tAi, mAi, SAi, tBi, mBi, SBi = tA[idx], mA[idx], SA[idx], tB[idx], mB[idx], SB[idx]
-        for _ in range(max(1, iterations) - 1):
-            # Move the chart to the posterior mean and linearize both sides there again.
-            if np.max(np.abs(mi[:, :3]), initial=0.0) < 1e-12:
-                break  # converged: the chart is already at the mode
-            ri = from_chart(ri, mi[:, :3])
-            mi, Pi, lmi = _product_at(ri, tAi, mAi, SAi, tBi, mBi, SBi)
-        # Gauss–Newton ignores the curvature of the chart changes weighted by the residuals
-        # (each side's mean is some sd away from the mode); a Laplace step at the mode adds it.
-        rl = from_chart(ri, mi[:, :3])
-        for _ in range(LAPLACE_NEWTON_STEPS):  # Newton with the exact Hessian, to the mode
-            ml, Pl, lml, dec = _laplace_at(rl, tAi, mAi, SAi, tBi, mBi, SBi)
-            if not np.any(dec > LAPLACE_MAX_DECREMENT):
-                break
-            rl = np.where(np.isfinite(ml[:, :3]).all(axis=1, keepdims=True),
-                          from_chart(rl, ml[:, :3]), rl)  # fmt: skip
-        use = np.isfinite(lml) & np.isfinite(ml).all(axis=1) & np.isfinite(Pl).all(axis=(1, 2))
-        # The step is a local correction, valid only at the mode: where Gauss–Newton has not
-        # reached it (pairs many sd apart, e.g. a wrong match against the truth), the quadratic
-        # extrapolation ½ gᵀH⁻¹g can add thousands of nats to a pair that has none.
-        use &= dec <= LAPLACE_MAX_DECREMENT
-        ri[use], mi[use], Pi[use], lmi[use] = rl[use], ml[use], Pl[use], lml[use]
-        lzi = log_normalizer(mi[:, :3], Pi[:, :3, :3])
-        lmi = lmi + lzi
-    good = np.isfinite(lmi) & np.isfinite(mi).all(axis=1) & np.isfinite(Pi).all(axis=(1, 2))
-    idx, ri, mi, Pi, lmi, lzi = idx[good], ri[good], mi[good], Pi[good], lmi[good], lzi[good]
-    tangent[idx], m[idx], P[idx], log_mass[idx], log_z[idx] = ri, mi, Pi, lmi, lzi
-    return tangent, m, P, log_mass, log_z
+        return _fuse_pairs(tA, mA, SA, tB, mB, SB, iterations, log_prior, gate, start)
 
 
-def _second_modes(sides, tp, m, P, log_mass, iterations, log_prior, gate):
+def _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate):
     """Products of pairs whose mean rotations are more than 90° apart, started the long way.
 
     Two PGs far apart can have a product with two modes (near 180°: one on each arc between
     them). The long-way start is kept only where it converged to another mode than the short
     way (Mahalanobis distance of the rotations > 3 under the short way's posterior).
-    Returns ``(tangent, mean, cov, log_weight)`` of the extra products, or ``None``.
+    ``geo``: :func:`_mean_rotations` of ``sides``. Returns ``(tangent, mean, cov, log_weight)``
+    of the extra products, or ``None``. Runs under the caller's ``np.errstate(all="ignore")``.
     """
-    tA, mA, SA, tB, mB, SB = sides
-    with np.errstate(all="ignore"):
-        sep = quat_distance(from_chart(tA, mA[:, :3]), from_chart(tB, mB[:, :3]))
-    far = np.nonzero((sep > 0.5 * np.pi) & np.isfinite(log_mass))[0]
+    far = np.nonzero((geo[2] > 0.5 * np.pi) & np.isfinite(log_mass))[0]
     if far.size == 0:
         return None
     sub = tuple(x[far] for x in sides)
-    start = start_rotation(*sub, long_way=True)
+    start = _start_from(*(x[far] for x in geo), long_way=True)
     lp = None if log_prior is None else log_prior[far]
-    t2, m2, P2, lm2, _ = fuse_pairs(*sub, iterations, lp, gate, start)
-    with np.errstate(all="ignore"):
-        x = to_chart(from_chart(tp[far], m[far, :3]), from_chart(t2, m2[:, :3]))
-        d2 = np.einsum("pi,pi->p", x, np.linalg.solve(P[far, :3, :3], x[..., None])[..., 0])
+    t2, m2, P2, lm2, _ = _fuse_pairs(*sub, iterations, lp, gate, start)
+    x = to_chart_fast(from_chart_fast(tp[far], m[far, :3]), from_chart_fast(t2, m2[:, :3]))
+    d2 = np.einsum("pi,pi->p", x, (la.inv_nan(P[far, :3, :3]) @ x[..., None])[..., 0])
     new = np.isfinite(lm2) & ~(d2 <= 9.0)
     if not new.any():
         return None
     lw2 = (0.0 if log_prior is None else lp) + lm2
     return t2[new], m2[new], P2[new], lw2[new]
+
+
+def _pair_parts(a: MPG, b: MPG, iterations: int, gate: float) -> list:
+    """Products of every component pair (and second modes): ``[(t, m, c, lw), ...]``.
+
+    Runs under the caller's ``np.errstate(all="ignore")``."""
+    KA, KB = len(a), len(b)
+    if KA == 0 or KB == 0:
+        return []
+    if KA == 1 and KB == 1:  # the pipeline's common case: no gather
+        log_prior = a.log_weight + b.log_weight - a.log_z - b.log_z
+        sides = (a.tangent, a.mean, a.cov, b.tangent, b.mean, b.cov)
+    else:
+        ia, ib = np.repeat(np.arange(KA), KB), np.tile(np.arange(KB), KA)
+        log_prior = a.log_weight[ia] + b.log_weight[ib] - a.log_z[ia] - b.log_z[ib]
+        sides = (a.tangent[ia], a.mean[ia], a.cov[ia], b.tangent[ib], b.mean[ib], b.cov[ib])
+    geo = _mean_rotations(*sides)
+    start = _start_from(*geo, long_way=False)
+    tp, m, P, log_mass, _ = _fuse_pairs(*sides, iterations, log_prior, gate, start)
+    parts = [(tp, m, P, log_prior + log_mass)]
+    second = _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate)
+    if second is not None:
+        parts.append(second)
+    return parts
+
+
+def _uniform_parts(a: MPG, b: MPG) -> list:
+    """Uniform of one side times the components of the other: the components restricted to
+    that side's box (exact mass, pieces cut at the faces; see mpgpose.mpg.truncation)."""
+    parts = []
+    for u_side, c_side in ((a, b), (b, a)):
+        if u_side.uniform_log_weight > -np.inf and len(c_side):
+            lw_u = u_side.uniform_log_weight - LOG_PI2 - np.log(u_side.box.volume)
+            parts.append(truncate_to_box(
+                c_side.tangent, c_side.mean, c_side.cov, c_side.log_weight + lw_u, u_side.box,
+                c_side.log_z,
+            ))  # fmt: skip
+    return parts
+
+
+def _uniform_uniform(a: MPG, b: MPG) -> tuple[float, Box | None]:
+    """``u_A · u_B``: log weight and box of the uniform on the boxes' intersection."""
+    if a.uniform_log_weight == -np.inf or b.uniform_log_weight == -np.inf:
+        return -np.inf, None
+    box = a.box.intersect(b.box)
+    if not np.all(box.hi > box.lo):
+        return -np.inf, None
+    lu = (a.uniform_log_weight + b.uniform_log_weight + np.log(box.volume)
+          - np.log(a.box.volume) - np.log(b.box.volume) - LOG_PI2)  # fmt: skip
+    return float(lu), box
 
 
 def fuse(
@@ -314,70 +426,21 @@ def fuse(
     ValidationError
         If the product is zero everywhere (e.g. disjoint uniform boxes and no components).
     """
-    KA, KB = len(a), len(b)
-    ia, ib = np.meshgrid(np.arange(KA), np.arange(KB), indexing="ij")
-    ia, ib = ia.ravel(), ib.ravel()
-    parts_t, parts_m, parts_c, parts_lw = [], [], [], []
-    if ia.size:
-        log_prior = a.log_weight[ia] + b.log_weight[ib] - a.log_z[ia] - b.log_z[ib]
-        sides = (a.tangent[ia], a.mean[ia], a.cov[ia], b.tangent[ib], b.mean[ib], b.cov[ib])
-        tp, m, P, log_mass, _ = fuse_pairs(*sides, iterations, log_prior, gate)
-        parts_t.append(tp)
-        parts_m.append(m)
-        parts_c.append(P)
-        parts_lw.append(log_prior + log_mass)
-        second = _second_modes(sides, tp, m, P, log_mass, iterations, log_prior, gate)
-        if second is not None:
-            for part, val in zip((parts_t, parts_m, parts_c, parts_lw), second, strict=True):
-                part.append(val)
-    # Uniform of one side times the components of the other: the components restricted to
-    # that side's box (exact mass, pieces cut at the faces; see mpgpose.mpg.truncation).
-    for u_side, c_side, n_c in ((a, b, KB), (b, a, KA)):
-        if u_side.uniform_log_weight > -np.inf and n_c:
-            lw_u = u_side.uniform_log_weight - LOG_PI2 - np.log(u_side.box.volume)
-            t_, m_, c_, lw_ = truncate_to_box(
-                c_side.tangent, c_side.mean, c_side.cov, c_side.log_weight + lw_u, u_side.box,
-                c_side.log_z,
-            )  # fmt: skip
-            parts_t.append(t_)
-            parts_m.append(m_)
-            parts_c.append(c_)
-            parts_lw.append(lw_)
-    lu, box = -np.inf, None
-    if a.uniform_log_weight > -np.inf and b.uniform_log_weight > -np.inf:
-        box = a.box.intersect(b.box)
-        if np.all(box.hi > box.lo):
-            lu = (
-                a.uniform_log_weight
-                + b.uniform_log_weight
-                + np.log(box.volume)
-                - np.log(a.box.volume)
-                - np.log(b.box.volume)
-                - LOG_PI2
-            )
-        else:
-            box = None
-    if parts_t:
-        tangent = np.concatenate(parts_t)
-        mean = np.concatenate(parts_m)
-        cov = np.concatenate(parts_c)
-        lw = np.concatenate(parts_lw)
+    with np.errstate(all="ignore"):
+        parts = _pair_parts(a, b, iterations, gate) + _uniform_parts(a, b)
+    lu, box = _uniform_uniform(a, b)
+    if parts:
+        tangent, mean, cov, lw = (np.concatenate(col) for col in zip(*parts, strict=True))
+        keep = np.isfinite(lw)
+        if not keep.all():
+            tangent, mean, cov, lw = tangent[keep], mean[keep], cov[keep], lw[keep]
     else:
-        tangent, mean, cov, lw = (
-            np.zeros((0, 4)),
-            np.zeros((0, 6)),
-            np.zeros((0, 6, 6)),
-            np.zeros(0),
-        )
-    keep = np.isfinite(lw)
-    tangent, mean, cov, lw = tangent[keep], mean[keep], cov[keep], lw[keep]
+        tangent, mean, cov, lw = (np.zeros((0, *s)) for s in ((4,), (6,), (6, 6), ()))
     log_evidence = float(logsumexp(np.append(lw, lu)))
     if not np.isfinite(log_evidence):
         raise ValidationError("the two mixtures do not overlap: their product is zero everywhere")
     if len(tangent):
         tangent, mean, cov = recenter_arrays(tangent, mean, cov)
-    if box is None and lu == -np.inf:
-        box = None
     meta = {"log_evidence": log_evidence}
     out = MPG(tangent, mean, cov, lw - log_evidence, float(lu - log_evidence), box, meta)
     if reduce:

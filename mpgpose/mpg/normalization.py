@@ -68,30 +68,46 @@ def log_normalizer_terms(
     ``μᵀ M⁻¹ μ = (|Mμ|² − tr(M) μᵀMμ + c2(M)|μ|²) / det M = (e0 + s e1 + s² a_0) / det M`` with
     ``e0 = a_2 − c1 a_1 + c2 a_0`` and ``e1 = c1 a_0 − a_1``. All per-term work is scalar.
     """
-    a, b = active_coefficients() if coefficients is None else coefficients
-    a = np.asarray(a, dtype=float)[None, :]
-    b = np.asarray(b, dtype=float)[None, :]
+    const, s = _term_constants(active_coefficients() if coefficients is None else coefficients)
     mu = np.asarray(mean_r, dtype=float)
     S = np.asarray(cov_rr, dtype=float)
-    c1 = np.trace(S, axis1=1, axis2=2)
+    d0, d1, d2 = S[:, 0, 0], S[:, 1, 1], S[:, 2, 2]
+    c1 = (d0 + d1 + d2)[:, None]
     c2 = (
-        S[:, 0, 0] * S[:, 1, 1] - S[:, 0, 1] * S[:, 1, 0]
-        + S[:, 0, 0] * S[:, 2, 2] - S[:, 0, 2] * S[:, 2, 0]
-        + S[:, 1, 1] * S[:, 2, 2] - S[:, 1, 2] * S[:, 2, 1]
-    )  # fmt: skip
-    c3 = np.sum(S[:, 0] * cross(S[:, 1], S[:, 2]), axis=-1)
-    Smu = np.einsum("kij,kj->ki", S, mu)
-    a0 = np.sum(mu * mu, axis=1)[:, None]
-    a1 = np.sum(mu * Smu, axis=1)[:, None]
-    a2 = np.sum(Smu * Smu, axis=1)[:, None]
+        d0 * d1 - S[:, 0, 1] * S[:, 1, 0]
+        + d0 * d2 - S[:, 0, 2] * S[:, 2, 0]
+        + d1 * d2 - S[:, 1, 2] * S[:, 2, 1]
+    )[:, None]  # fmt: skip
+    c3 = (S[:, 0] * cross(S[:, 1], S[:, 2])).sum(axis=-1)[:, None]
+    Smu = (S @ mu[:, :, None])[:, :, 0]
+    a0 = (mu * mu).sum(axis=1)[:, None]
+    a1 = (mu * Smu).sum(axis=1)[:, None]
+    a2 = (Smu * Smu).sum(axis=1)[:, None]
     # Numerator of μᵀ M⁻¹ μ collapses to e0 + s e1 + s² a0 (per component e0, e1), and
     # det(I + 2bΣ) = (2b)³ det M, so each term needs two Horner steps, one log and one division.
-    e0 = a2 - c1[:, None] * a1 + c2[:, None] * a0
-    e1 = c1[:, None] * a0 - a1
-    s = 0.5 / b
-    det_m = c3[:, None] + s * (c2[:, None] + s * (c1[:, None] + s))
+    e0 = a2 - c1 * a1 + c2 * a0
+    e1 = c1 * a0 - a1
+    det_m = c3 + s * (c2 + s * (c1 + s))
     quad = (e0 + s * (e1 + s * a0)) / det_m
-    return (np.log(a) - 1.5 * np.log(2.0 * b)) - 0.5 * (np.log(det_m) + quad)
+    return const - 0.5 * (np.log(det_m) + quad)
+
+
+_CONSTANTS: dict = {}
+
+
+def _term_constants(coefficients: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """``log a_i − 1.5 log(2 b_i)`` and ``s_i = 1/(2 b_i)``, each ``(1, n)``, per coefficient
+    set (cached by identity: the sets are module-level arrays, reused for every call)."""
+    key = id(coefficients[0]), id(coefficients[1])
+    hit = _CONSTANTS.get(key)
+    if hit is None or hit[0] is not coefficients[0] or hit[1] is not coefficients[1]:
+        a = np.asarray(coefficients[0], dtype=float)[None, :]
+        b = np.asarray(coefficients[1], dtype=float)[None, :]
+        hit = (coefficients[0], coefficients[1], np.log(a) - 1.5 * np.log(2.0 * b), 0.5 / b)
+        if len(_CONSTANTS) > 16:  # sets passed by value, one per call: do not grow without end
+            _CONSTANTS.clear()
+        _CONSTANTS[key] = hit
+    return hit[2], hit[3]
 
 
 # Wide or far-out components (tr Σ_rr + |μ_r|² above this) reach |x| where the rule's smallest

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import chart_change_jacobian, from_chart
+from .fastchart import from_chart_fast, skew_fast
+
+_I3 = np.eye(3)
 
 
 def recenter_arrays(
@@ -18,10 +20,10 @@ def recenter_arrays(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Re-center batched components ``(K,4), (K,6), (K,6,6)``; returns the same shapes."""
     mu_r = mean[:, :3]
-    new_tangent = from_chart(tangent, mu_r)
-    J = chart_change_jacobian(-mu_r, mu_r)  # (K,3,3)
+    new_tangent = from_chart_fast(tangent, mu_r)
+    # ∂g(−μ, x)/∂x at x = μ: the numerator μ − μ − μ×μ vanishes, leaving (I − [μ]×)/(1+|μ|²)
     M = np.zeros_like(cov)
-    M[:, :3, :3] = J
+    M[:, :3, :3] = (_I3 - skew_fast(mu_r)) / (1.0 + (mu_r * mu_r).sum(axis=1))[:, None, None]
     M[:, 3:, 3:] = np.eye(3)
     new_cov = M @ cov @ np.swapaxes(M, 1, 2)
     new_cov = 0.5 * (new_cov + np.swapaxes(new_cov, 1, 2))

@@ -182,21 +182,9 @@ def reduce(
     """
     if prune_mass < 0 or max_components < 0 or merge_distance < 0:
         raise ValidationError("reduction settings must be non-negative")
-    K0 = len(m)
-    report = {"components_before": K0, "pruned": 0, "pruned_weight": 0.0, "merged": 0, "capped": 0}
-    tangent, mean, cov, lw = m.tangent, m.mean, m.cov, m.log_weight
-    w = np.exp(lw)
-    # 1. prune lightest while cumulative pruned weight <= prune_mass
-    order = np.argsort(w)
-    cum = np.cumsum(w[order])
-    n_prune = int(np.searchsorted(cum, prune_mass, side="right"))
-    prune = np.zeros(K0, bool)
-    prune[order[:n_prune]] = True
-    prune |= w < min_weight
-    keep = ~prune
-    pruned_w = float(w[prune].sum())
-    report["pruned"] = int(prune.sum())
-    cur = MPG(tangent[keep], mean[keep], cov[keep], lw[keep], m.uniform_log_weight, m.box, {})
+    report = {"components_before": len(m), "pruned": 0, "pruned_weight": 0.0, "merged": 0,
+              "capped": 0}  # fmt: skip
+    cur, pruned_w = _prune(m, prune_mass, min_weight, report)
     # 2. merge (all pairs within merge_angle: only while that table stays small, 128; larger
     # mixtures go straight to the O(K · cap) capping below)
     if merge_distance > 0 and 1 < len(cur) <= _PAIRWISE_MAX:
@@ -205,22 +193,9 @@ def reduce(
         if n_groups < len(cur):
             report["merged"] = len(cur) - n_groups
             cur = _merge_by_label(cur, label)
-    # 3. cap: the heaviest max_components stay as seeds; every other component is merged into
-    # its nearest seed (Mahalanobis distance in the seed's chart) by moment matching, so the
-    # mass and the spread it represents are kept rather than thrown onto the uniform component.
     if len(cur) > max_components:
-        if max_components == 0:
-            pruned_w += float(np.exp(cur.log_weight).sum())
-            report["capped"] = len(cur)
-            cur = MPG(np.zeros((0, 4)), np.zeros((0, 6)), np.zeros((0, 6, 6)), np.zeros(0))
-        else:
-            label = _cap_labels(cur, max_components, far_sd)
-            out = label < 0
-            report["capped"] = len(cur) - len(np.unique(label[~out]))
-            report["capped_to_uniform"] = int(out.sum())
-            pruned_w += float(np.exp(cur.log_weight[out]).sum())
-            kept = MPG(cur.tangent[~out], cur.mean[~out], cur.cov[~out], cur.log_weight[~out])
-            cur = _merge_by_label(kept, np.searchsorted(np.nonzero(~out)[0], label[~out]))
+        cur, w_out = _cap(cur, max_components, far_sd, report)
+        pruned_w += w_out
     report["pruned_weight"] = pruned_w
     box = m.box
     lu = m.uniform_log_weight
@@ -232,3 +207,36 @@ def reduce(
     meta = dict(m.meta)
     meta["reduction"] = report
     return MPG(cur.tangent, cur.mean, cur.cov, cur.log_weight, lu, box, meta)
+
+
+def _prune(m: MPG, prune_mass: float, min_weight: float, report: dict) -> tuple[MPG, float]:
+    """Step 1: drop the lightest components while their total weight stays within
+    ``prune_mass`` (and all below ``min_weight``); returns the rest and the weight dropped."""
+    w = np.exp(m.log_weight)
+    order = np.argsort(w)
+    n_prune = int(np.searchsorted(np.cumsum(w[order]), prune_mass, side="right"))
+    prune = w < min_weight
+    prune[order[:n_prune]] = True
+    report["pruned"] = int(prune.sum())
+    keep = ~prune  # (copies: the result never shares arrays with the input)
+    cur = MPG(m.tangent[keep], m.mean[keep], m.cov[keep], m.log_weight[keep],
+              m.uniform_log_weight, m.box, {})  # fmt: skip
+    return cur, float(w[prune].sum())
+
+
+def _cap(cur: MPG, max_components: int, far_sd: float, report: dict) -> tuple[MPG, float]:
+    """Step 3: the heaviest ``max_components`` stay as seeds; every other component is merged
+    into its nearest seed (Mahalanobis distance in the seed's chart) by moment matching, so the
+    mass and the spread it represents are kept, except those farther than ``far_sd``, which go
+    to the uniform component. Returns the capped mixture and the weight sent to the uniform."""
+    if max_components == 0:
+        report["capped"] = len(cur)
+        empty = MPG(np.zeros((0, 4)), np.zeros((0, 6)), np.zeros((0, 6, 6)), np.zeros(0))
+        return empty, float(np.exp(cur.log_weight).sum())
+    label = _cap_labels(cur, max_components, far_sd)
+    out = label < 0
+    report["capped"] = len(cur) - len(np.unique(label[~out]))
+    report["capped_to_uniform"] = int(out.sum())
+    kept = MPG(cur.tangent[~out], cur.mean[~out], cur.cov[~out], cur.log_weight[~out])
+    merged = _merge_by_label(kept, np.searchsorted(np.nonzero(~out)[0], label[~out]))
+    return merged, float(np.exp(cur.log_weight[out]).sum())

@@ -85,12 +85,12 @@ _TEMPLATES = [
 ]
 
 
-def _cut(mean, cov, box) -> np.ndarray:
-    """``(K,3)`` bool: the box cuts more than ``_CUT_MASS`` of the component along each axis."""
+def _log_outside(mean, cov, box) -> np.ndarray:
+    """``(K,3)``: log of the mass each component has outside the box's slab along each axis."""
     s = np.sqrt(np.diagonal(cov[:, 3:, 3:], axis1=1, axis2=2))
     l, h = (box.lo - mean[:, 3:]) / s, (box.hi - mean[:, 3:]) / s
     with np.errstate(divide="ignore"):
-        return np.logaddexp(log_ndtr(l), log_ndtr(-h)) > np.log(_CUT_MASS)
+        return np.logaddexp(log_ndtr(l), log_ndtr(-h))
 
 
 def _log_mass(l: np.ndarray, h: np.ndarray) -> np.ndarray:
@@ -180,9 +180,15 @@ def truncate_to_box(tangent, mean, cov, log_weight, box, log_z=None):
     """
     if len(tangent) == 0:
         return tangent, mean, cov, log_weight
+    log_out = _log_outside(mean, cov, box)
+    cut = log_out > np.log(_CUT_MASS)
+    if not cut.any():
+        # Well inside the box (the pipeline's common case): no piece is split, and the mass
+        # inside is Π_axis (1 − out_axis), exactly what the axis loop below would add.
+        return tangent, mean, cov, log_weight + np.sum(np.log1p(-np.exp(log_out)), axis=1)
     lz = log_normalizer(mean[:, :3], cov[:, :3, :3]) if log_z is None else log_z
     parent = np.arange(len(tangent))
-    level = np.maximum(np.sum(_cut(mean, cov, box), axis=1) - 1, 0)
+    level = np.maximum(np.sum(cut, axis=1) - 1, 0)
     m, c, lw = mean, cov, log_weight
     for axis in range(3):
         m, c, lw, lz, p = _split_axis(m, c, lw, lz, level[parent], axis, box.lo[axis], box.hi[axis])
