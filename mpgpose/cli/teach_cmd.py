@@ -1,7 +1,5 @@
 """``mpgpose teach``: taught SIFT features, edge features and shape features of object meshes."""
 
-from __future__ import annotations
-
 import os
 from dataclasses import asdict, fields
 from pathlib import Path
