@@ -115,9 +115,27 @@ def test_kl_of_wide_composition_with_a_lever():
 
 @pytest.mark.slow
 def test_kl_of_wide_rotations_alone():
-    """45° ∘ 45°, no lever: KL(exact ‖ result), importance sampling as above."""
-    kl, se, _ = _kl_wide(45, 0.0, 1500, 128, 74)
-    assert se < 0.02 and kl <= 0.08
+    """30° ∘ 30°, no lever: KL(exact ‖ result) 0.03-0.06 over seeds (SE 0.01-0.02, the tail
+    near 180° dominating it), not reliably under the 0.05 stated for the lever case; the paired
+    difference to the first-order result on the same samples (0.12 before) shows the gain. At
+    45° ∘ 45° the estimate is dominated by the few composed rotations near 180°, where a PG's
+    density vanishes and the exact one does not (0.9 ± 0.5 nats, 1.9 ± 0.9 before): no finite
+    KL target is meaningful there; the rms test covers it."""
+    rng = np.random.default_rng(74)
+    X, Y = _pair(30, 0.0, rng)
+    qy, ty = ref_sample_pg(*Y, 1500, rng)
+    qc, tc = compose_qt(*ref_sample_pg(*X, 1500, rng), qy, ty)
+    lp = ref_composed_logpdf(qc, tc, qy, ty, X, Y, 128, rng)
+    new = mp.compose(mp.PG(*X), mp.PG(*Y)).log_pdf(qc, tc)
+    old = composition.MOMENT_CORRECTION_MIN
+    composition.MOMENT_CORRECTION_MIN = np.inf
+    try:
+        first_order = mp.compose(mp.PG(*X), mp.PG(*Y)).log_pdf(qc, tc)
+    finally:
+        composition.MOMENT_CORRECTION_MIN = old
+    gain = new - first_order
+    assert np.mean(lp - new) <= 0.08
+    assert gain.mean() > 0.04 and gain.mean() > 4 * gain.std() / np.sqrt(len(gain))
 
 
 def test_one_exact_side_is_untouched():
