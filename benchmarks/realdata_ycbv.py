@@ -16,9 +16,13 @@ renders give SIFT nothing):
   at 30 fps) are always held out together. LM-O has no other real frame of its objects: there
   ``sift_op`` has no taught SIFT and is not run.
 - ``op_nostore``: ``op`` with models taught ``--no-shape-features``: every estimate process
-  builds the shape features from the meshes (the time before they were stored).
+  builds the shape features from the meshes (the time before they were stored). Run on LM-O
+  only (the timing figure); a section's summary line says whether its models had them stored.
 - ``sift_op_insample``: ``sift_op`` taught from *all* frames, the estimated ones included: an
   upper bound of what taught SIFT can add, not a result (not run by default).
+- ``sift_op_otherframe``: each frame estimated with SIFT taught (``--min-obs 1``) from the
+  *other* frame of its video only (1 <-> 20): what texture known from another view gives, as a
+  textured mesh would; optimistic (the two frames are 0.6 s apart), not a result.
 
 For each dataset and variant: ``mpgpose estimate SCENE --model MODELS --gt-boxes --config C``,
 ``mpgpose evaluate OUT --dataset SCENE --models MODELS --seed 0 --min-visib 0``, and a
@@ -34,6 +38,7 @@ import csv
 import json
 import os
 import shutil
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -58,6 +63,7 @@ VARIANTS = {
     "op_nostore": ("features: [oriented_points]\n", "none", False),
     "sift_op": ("features: [sift, oriented_points]\n", "other", True),
     "sift_op_insample": ("features: [sift, oriented_points]\n", "all", True),
+    "sift_op_otherframe": ("features: [sift, oriented_points]\n", "otherframe", True),
 }
 TEACH_ARGS = ("--views", 0, "--no-edges", "--no-progress")
 
@@ -68,7 +74,24 @@ def scene_objects(scene: Path) -> list[int]:
     return sorted({int(g["obj_id"]) for im in gt.values() for g in im})
 
 
-def teach(models: Path, src: Path, objs: list[int], images: list[Path], store: bool) -> Path:
+def one_frame_scene(src: Path, dst: Path, im: int) -> Path:
+    """``dst`` (a folder named like ``src``, so the scene id stays): ``src`` with image ``im``
+    only (rgb, depth and the three JSON files)."""
+    if (dst / "scene_gt.json").is_file():
+        return dst
+    for sub in ("rgb", "depth"):
+        (dst / sub).mkdir(parents=True, exist_ok=True)
+        shutil.copy(src / sub / f"{im:06d}.png", dst / sub)
+    for name in ("scene_camera.json", "scene_gt.json", "scene_gt_info.json"):
+        d = json.loads((src / name).read_text())
+        (dst / name).write_text(json.dumps({str(im): d[str(im)]}))
+    return dst
+
+
+def teach(
+    models: Path, src: Path, objs: list[int], images: list[Path], store: bool,
+    extra: tuple = (),
+) -> Path:  # fmt: skip
     """``models`` with links to ``src``'s meshes of ``objs``, taught from ``images`` (once);
     ``store``: with shape features."""
     if all((models / "taught" / f"obj_{o:06d}" / "features.json").is_file() for o in objs):
@@ -81,7 +104,7 @@ def teach(models: Path, src: Path, objs: list[int], images: list[Path], store: b
     shutil.copy(src / "models_info.json", models)
     ids = [a for o in objs for a in ("--obj-id", o)]
     imgs = [a for d in images for a in ("--images", d)]
-    extra = () if store else ("--no-shape-features",)
+    extra = (*extra, *(() if store else ("--no-shape-features",)))
     cli("teach", models, *ids, *imgs, *TEACH_ARGS, *extra, quiet=True)
     return models
 
@@ -94,10 +117,18 @@ def run_one(work: Path, variant: str, scene: Path, models: Path, force: bool) ->
     if force:
         shutil.rmtree(out, ignore_errors=True)
     if not (out / "evaluation.csv").is_file() or force:
+        # other work changes the tree while the benchmark runs: record what each run ran on
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
+                              capture_output=True).stdout.strip()  # fmt: skip
+        dirty = subprocess.run(["git", "status", "--short", "mpgpose"], cwd=ROOT, text=True,
+                               capture_output=True).stdout.count("\n")  # fmt: skip
+        stamp = f"{head} ({dirty} changed files under mpgpose/), {time.strftime('%H:%M')}"
         cli("estimate", scene, "--model", models, "--gt-boxes", "--out", out, "--config", cfg,
             "--no-progress", quiet=True)  # fmt: skip
         cli("evaluate", out, "--dataset", scene, "--models", models, "--seed", 0,
             "--min-visib", 0, "--quiet", quiet=True)  # fmt: skip
+        if not (out / "bench_code.txt").is_file():  # kept when only evaluate was redone
+            (out / "bench_code.txt").write_text(stamp + "\n")
     return out
 
 
@@ -110,6 +141,8 @@ def runs_for(work: Path, variant: str, dataset: str, force: bool) -> list[Path]:
         models = teach(work / "models" / f"lmo_op{suffix}", LMO / "models", scene_objects(scene),
                        [], store)  # fmt: skip
         return [run_one(work, variant, scene, models, force)]
+    if mode == "otherframe":
+        return otherframe_runs(work, variant, force)
     outs = []
     for s in YCBV_SCENES:
         scene = YCBV / "train_real" / s
@@ -120,6 +153,22 @@ def runs_for(work: Path, variant: str, dataset: str, force: bool) -> list[Path]:
         objs = scene_objects(scene) if mode == "other" else sorted(NAMES["ycbv"])
         models = teach(work / "models" / name, YCBV / "models", objs, images, store)
         outs.append(run_one(work, variant, scene, models, force))
+    return outs
+
+
+def otherframe_runs(work: Path, variant: str, force: bool) -> list[Path]:
+    """Variant ``sift_op_otherframe``: each YCB-V frame, SIFT taught from its video's other one."""
+    outs = []
+    for s in YCBV_SCENES:
+        full = YCBV / "train_real" / s
+        ims = sorted(int(k) for k in json.loads((full / "scene_gt.json").read_text()))
+        for im in ims:
+            (other,) = [i for i in ims if i != im]
+            test = one_frame_scene(full, work / "frames" / f"im{im:06d}" / s, im)
+            ref = one_frame_scene(full, work / "frames" / f"im{other:06d}" / s, other)
+            models = teach(work / "models" / f"ycbv_{s}_from_im{other:06d}", YCBV / "models",
+                           scene_objects(full), [ref], True, ("--min-obs", 1))  # fmt: skip
+            outs.append(run_one(work, variant, test, models, force))
     return outs
 
 
@@ -162,8 +211,10 @@ def table(outs: list[Path], dataset: str, variant: str) -> tuple[list[str], dict
              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     n = ok = cov = n_cov = 0
     per_obj: dict[int, list[int]] = {}
-    stored = set()
+    stored, stamps = set(), []
     for out in outs:
+        sp = out / "bench_code.txt"
+        stamps.append(sp.read_text().strip() if sp.is_file() else "not recorded")
         fp = json.loads((out / "fingerprint.json").read_text())
         errs = error_rotations(out, Path(fp["input"]["dataset"]))
         stored.add(any(k.endswith("shape_features.npz") for k in fp["models"]))
@@ -194,7 +245,7 @@ def table(outs: list[Path], dataset: str, variant: str) -> tuple[list[str], dict
                 f"{t / max(k, 1):.2f} | {errs.get((*key, o), '-')} |"
             )
     return lines, {"n": n, "recall": ok, "coverage": cov, "n_mixtures": n_cov,
-                   "per_obj": per_obj, "stored": stored}  # fmt: skip
+                   "per_obj": per_obj, "stored": stored, "code": stamps}  # fmt: skip
 
 
 def shape_feature_timing(models: Path, objs: list[int]) -> list[str]:
@@ -226,13 +277,15 @@ def report(work: Path, variants: list[str], datasets: list[str], force: bool) ->
     for ds in datasets:
         for v in variants:
             if ds == "lmo" and VARIANTS[v][1] != "none":
-                summary.append(f"{ds:5s} {v:17s} not run (no other real frames of these objects)")
+                summary.append(f"{ds:5s} {v:18s} not run (no other real frames of these objects)")
+                continue
+            if ds == "ycbv" and v == "op_nostore":
                 continue
             t0 = time.perf_counter()
             outs = runs_for(work, v, ds, force)
             lines, c = table(outs, ds, v)
             n = max(c["n"], 1)
-            line = (f"{ds:5s} {v:17s} recall {c['recall']}/{c['n']} ({c['recall'] / n:.2f}), "
+            line = (f"{ds:5s} {v:18s} recall {c['recall']}/{c['n']} ({c['recall'] / n:.2f}), "
                     f"coverage (GT in 90 %) {c['coverage']}/{c['n']} "
                     f"({c['coverage'] / n:.2f})")  # fmt: skip
             summary.append(line)
@@ -241,10 +294,11 @@ def report(work: Path, variants: list[str], datasets: list[str], force: bool) ->
                 frozenset(c["stored"]), "some runs"
             )
             line += f"; shape features stored: {st}"
+            code = "code (commit, per run): " + "; ".join(c["code"])
             text += [f"### {ds}, variant {v}: {VARIANTS[v][0].strip()!r}, SIFT taught from "
                      f"{VARIANTS[v][1]} real frames ({time.perf_counter() - t0:.0f} s incl. "
                      "teaching)", "", *lines, "", line, f"per object (within 0.1 d): {by_obj}",
-                     ""]  # fmt: skip
+                     code, ""]  # fmt: skip
     if "lmo" in datasets:
         objs = scene_objects(LMO / "test" / "000002")
         text += ["### Shape features of the LM-O models: built from the mesh vs. loaded from "
