@@ -47,14 +47,15 @@ class FrameEdges:
 
 def detect_edges(frame: Frame, cfg: EstimateConfig) -> FrameEdges:
     """LSD segments of the frame lifted to 3-D (:mod:`mpgpose.perception.edges`)."""
+    ec = cfg.edges
     t0 = time.perf_counter()
-    seg = detect_segments(frame.rgb, cfg.edge_min_length_px)
+    seg = detect_segments(frame.rgb, ec.min_length_px)
     s3 = lift_segments(
         seg, frame.depth, frame.depth_sd, frame.K,
-        offset_px=(int(cfg.edge_offset_px[0]), int(cfg.edge_offset_px[1])),
-        max_plane_rms_m=cfg.edge_plane_rms_m, min_crease_deg=cfg.edge_min_crease_deg,
-        depth_jump_m=cfg.edge_depth_jump_m, pixel_sd_px=cfg.pixel_sd_px,
-        axis_sd_min_deg=cfg.edge_axis_sd_min_deg, dir_sd_min_deg=cfg.edge_dir_sd_min_deg,
+        offset_px=(int(ec.offset_px[0]), int(ec.offset_px[1])),
+        max_plane_rms_m=ec.plane_rms_m, min_crease_deg=ec.min_crease_deg,
+        depth_jump_m=ec.depth_jump_m, pixel_sd_px=cfg.keypoints.pixel_sd_px,
+        axis_sd_min_deg=ec.axis_sd_min_deg, dir_sd_min_deg=ec.dir_sd_min_deg,
     )  # fmt: skip
     return FrameEdges(s3, len(seg), time.perf_counter() - t0)
 
@@ -68,40 +69,41 @@ def features(
     frame: Frame, model, cfg: EstimateConfig, shared: FrameEdges, region: np.ndarray | None
 ) -> FeatureSet:
     """Object-pose mixtures of the 3-D segments of ``frame`` for ``model`` (module docstring)."""
+    ec = cfg.edges
     edges = model.edges
     s3 = shared.segments
     if edges is None or not len(edges) or not len(s3):
         return FeatureSet.empty()
     uv_mid = 0.5 * (s3.uv0 + s3.uv1)
     sel = in_region(uv_mid, region)
-    sel = sel[s3.length[sel] >= cfg.edge_min_length_m]
-    sel = sel[np.argsort(-s3.length[sel], kind="stable")][: cfg.edge_max_features]
+    sel = sel[s3.length[sel] >= ec.min_length_m]
+    sel = sel[np.argsort(-s3.length[sel], kind="stable")][: ec.max_features]
     if not len(sel):
         return FeatureSet.empty()
     s = s3.subset(sel)
     n = len(s)
     length = s.length
-    if cfg.edge_use_normals:
+    if ec.use_normals:
         ref, axis_sd, n_faces, side = s.ref, s.axis_sd, s.n_faces, s.side
     else:  # rotation about the axis: the edge faces the camera, sd edge_axis_sd_deg
         view = -s.mid / np.linalg.norm(s.mid, axis=1, keepdims=True)
-        ref, axis_sd = view, np.full(n, np.deg2rad(cfg.edge_axis_sd_deg))
+        ref, axis_sd = view, np.full(n, np.deg2rad(ec.axis_sd_deg))
         n_faces, side = np.zeros(n, int), np.zeros((n, 3))
     hyp = edge_hypotheses(
         length, n_faces, edges.p0, edges.p1, edges.normal_a, edges.normal_b,
-        length_tolerance=cfg.edge_length_tolerance,
+        length_tolerance=ec.length_tolerance,
     )  # fmt: skip
     box = cfg.uniform_box()
-    infl = cfg.covariance_inflation
+    infl = cfg.shared_error.covariance_inflation
     mixtures = edge_pose_mixtures(
         s.mid, infl * s.cov_mid, s.direction, widen(s.dir_sd, infl), ref, widen(axis_sd, infl),
         length, hyp,
-        np.full(n, cfg.edge_p_wrong), box, side_cam=side,
-        along_sd_min_m=cfg.edge_along_sd_min_m, split_tolerance=cfg.edge_split_tolerance,
+        np.full(n, ec.p_wrong), box, side_cam=side,
+        along_sd_min_m=ec.along_sd_min_m, split_tolerance=ec.split_tolerance,
     )  # fmt: skip
     keep = np.array([len(m) > 0 for m in mixtures], bool)  # no compatible model edge: no feature
     idx = np.nonzero(keep)[0]
-    base = cfg.edge_rank_base
+    base = ec.rank_base
     rank = base + (1.0 - base) * (1.0 - np.minimum(1.0, length / float(edges.lengths.max())))
     matches = {"uv": uv_mid[sel][idx], "p_obj": np.full((len(idx), 3), np.nan),
                "p_cam": s.mid[idx], "kind": np.full(len(idx), KIND_EDGE)}  # fmt: skip

@@ -67,7 +67,8 @@ class _Shared:
 def shared_error(cfg: EstimateConfig) -> tuple[float, float]:
     """Error sds (rotation deg, translation m) all of an object's oriented points share: they
     are matched under one refined pose, whose error does not average out (docs/realdata.md)."""
-    return cfg.oriented_shared_rot_deg, cfg.oriented_shared_trans_m
+    oc = cfg.oriented_points
+    return oc.shared_rot_deg, oc.shared_trans_m
 
 
 def prepare(frame: Frame, cfg: EstimateConfig) -> _Shared:
@@ -80,18 +81,19 @@ def search(frame: Frame, model, cfg: EstimateConfig, region) -> tuple[PoseSearch
     and dense oriented points, point-pair table, voxel) and the configuration unpacked for
     :func:`mpgpose.perception.oriented_search.hypothesis_search` (None: too few depth points).
     """
-    sf = shape_features(model, cfg.oriented_voxel_frac, cfg.oriented_fpfh_radius_frac,
-                        cfg.oriented_ppf_angle_deg, cfg.oriented_ppf_max_per_bin)  # fmt: skip
+    oc = cfg.oriented_points
+    sf = shape_features(model, oc.voxel_frac, oc.fpfh_radius_frac,
+                        oc.ppf_angle_deg, oc.ppf_max_per_bin)  # fmt: skip
     d = float(model.info.diameter)
     found = hypothesis_search(
         frame.depth, frame.K, region, sf.coarse, sf.dense, sf.ppf, sf.voxel, d,
-        normal_radius=cfg.oriented_normal_radius_vox * sf.voxel,
-        fpfh_radius=cfg.oriented_fpfh_radius_frac * d, min_points=cfg.oriented_min_points,
-        ref_step=cfg.oriented_ref_step, fpfh_knn=cfg.oriented_fpfh_knn,
-        alpha_bins=cfg.oriented_ppf_alpha_bins, peaks=cfg.oriented_peaks,
-        support_tol_m=cfg.oriented_support_tol_m,
-        violation_weight=cfg.oriented_violation_weight, n_refine=cfg.oriented_refine,
-        icp_iterations=cfg.oriented_icp_iterations,
+        normal_radius=oc.normal_radius_vox * sf.voxel,
+        fpfh_radius=oc.fpfh_radius_frac * d, min_points=oc.min_points,
+        ref_step=oc.ref_step, fpfh_knn=oc.fpfh_knn,
+        alpha_bins=oc.ppf_alpha_bins, peaks=oc.peaks,
+        support_tol_m=oc.support_tol_m,
+        violation_weight=oc.violation_weight, n_refine=oc.refine,
+        icp_iterations=oc.icp_iterations,
     )  # fmt: skip
     return found, sf
 
@@ -117,16 +119,17 @@ def _noise(frame: Frame, cfg: EstimateConfig, P: np.ndarray, n_cam: np.ndarray, 
     scene points ``P (a,3)`` with normals ``n_cam``: depth sd along the normal (at least
     ``oriented_point_sd_m``), ``oriented_tangent_sd_frac`` voxels across, all inflated by
     ``covariance_inflation``."""
+    oc = cfg.oriented_points
     uv = project(frame.K, P)
     H, W = frame.depth.shape
     u = np.clip(np.rint(uv[:, 0]).astype(int), 0, W - 1)
     v = np.clip(np.rint(uv[:, 1]).astype(int), 0, H - 1)
     sd_z = frame.depth_sd[v, u]
-    sd_z = np.where(np.isfinite(sd_z), sd_z, cfg.oriented_point_sd_m)
-    infl = cfg.covariance_inflation
-    sd_n = np.sqrt(infl) * np.maximum(sd_z, cfg.oriented_point_sd_m)
-    sd_t = np.sqrt(infl) * np.full(len(P), cfg.oriented_tangent_sd_frac * voxel)
-    normal_sd = np.full(len(P), np.deg2rad(cfg.oriented_normal_sd_deg) * np.sqrt(infl))
+    sd_z = np.where(np.isfinite(sd_z), sd_z, oc.point_sd_m)
+    infl = cfg.shared_error.covariance_inflation
+    sd_n = np.sqrt(infl) * np.maximum(sd_z, oc.point_sd_m)
+    sd_t = np.sqrt(infl) * np.full(len(P), oc.tangent_sd_frac * voxel)
+    normal_sd = np.full(len(P), np.deg2rad(oc.normal_sd_deg) * np.sqrt(infl))
     return uv, point_covariance(n_cam, sd_n, sd_t), normal_sd
 
 
@@ -162,40 +165,41 @@ def features(
     frame: Frame, model, cfg: EstimateConfig, shared: _Shared, region: np.ndarray | None
 ) -> FeatureSet:
     """Object-pose mixtures of the matched oriented points of ``model`` (module docstring)."""
+    oc = cfg.oriented_points
     hyp, sf = search(frame, model, cfg, region)
     if hyp is None:
         return FeatureSet.empty()
-    tol = cfg.oriented_assoc_tol_m
+    tol = oc.assoc_tol_m
     si, mi, res = associate(hyp.R, hyp.t, hyp.scene, sf.dense, tol,
-                            cfg.oriented_assoc_normal_deg)  # fmt: skip
+                            oc.assoc_normal_deg)  # fmt: skip
     if len(si) < 3:
         return FeatureSet.empty()
     P, n_cam = hyp.scene.points[si], hyp.scene.normals[si]
     uv, cov, normal_sd = _noise(frame, cfg, P, n_cam, sf.voxel)
-    first, second, rings = choose_pairs(P, min(cfg.oriented_max_features, len(si)),
-                                        cfg.oriented_pairs)  # fmt: skip
+    first, second, rings = choose_pairs(P, min(oc.max_features, len(si)),
+                                        oc.pairs)  # fmt: skip
     # alternative hypotheses: the same scene points matched under other well-scoring poses
-    syms = (model_shape_symmetries(model, cfg.shape_symmetry_tol_frac)
-            if cfg.shape_symmetries else [])  # fmt: skip
+    syms = (model_shape_symmetries(model, cfg.shape_symmetry.tol_frac)
+            if cfg.shape_symmetry.enabled else [])  # fmt: skip
     alt = alternative_matches(
-        hyp, sf.dense, si, n_alternatives=int(cfg.oriented_hypotheses) - 1,
-        alt_score_frac=cfg.oriented_alt_score_frac, assoc_tol_m=tol,
-        assoc_normal_deg=cfg.oriented_assoc_normal_deg, diameter=model.info.diameter, syms=syms,
+        hyp, sf.dense, si, n_alternatives=int(oc.hypotheses) - 1,
+        alt_score_frac=oc.alt_score_frac, assoc_tol_m=tol,
+        assoc_normal_deg=oc.assoc_normal_deg, diameter=model.info.diameter, syms=syms,
     )  # fmt: skip
     (hp, p1, m1, p2), (hr, pr, mr) = _hypotheses(sf.dense, mi, first, second, rings, alt, syms)
     box = cfg.uniform_box()
     mixtures, labels, rank = [], [], []
     if len(first):
-        pw = np.full(len(first), cfg.oriented_p_wrong)
+        pw = np.full(len(first), oc.p_wrong)
         mixtures += pair_mixtures(P[first], cov[first], n_cam[first], P[second], cov[second],
                                   normal_sd[first], p1, m1, p2, pw, box, hyp_pair=hp)  # fmt: skip
         labels += [f"opair:{int(mi[a])}-{int(mi[b])}" for a, b in zip(first, second, strict=True)]
         rank += list(0.5 * np.clip(0.5 * (res[first] + res[second]) / tol, 0, 0.999))
     if len(rings):
-        pw = np.full(len(rings), cfg.oriented_p_wrong)
+        pw = np.full(len(rings), oc.p_wrong)
         mixtures += ring_mixtures(P[rings], cov[rings], n_cam[rings], normal_sd[rings], hr, pr,
-                                  mr, pw, box, cfg.oriented_ring,
-                                  cfg.oriented_ring_sd_frac)  # fmt: skip
+                                  mr, pw, box, oc.ring,
+                                  oc.ring_sd_frac)  # fmt: skip
         labels += [f"opoint:{int(mi[k])}" for k in rings]
         rank += list(0.5 + 0.5 * np.arange(len(rings)) / max(len(rings), 1))
     rows = np.concatenate([first, rings]).astype(int)

@@ -46,8 +46,8 @@ def features(
     box = cfg.uniform_box()
     hyp_f, p_hyp, _, _ = symmetric_hypotheses(model, taught)
     mixtures = point_mixtures(
-        P, cfg.covariance_inflation * cov_P, p_hyp, p_wrong=cfg.p_wrong,
-        box=box, n_rotations=cfg.point_rotations, hyp_feature=hyp_f,
+        P, cfg.shared_error.covariance_inflation * cov_P, p_hyp, p_wrong=cfg.keypoints.p_wrong,
+        box=box, n_rotations=cfg.points.rotations, hyp_feature=hyp_f,
     )  # fmt: skip
     n = len(taught)
     matches = {"uv": uv, "p_obj": feats.positions[taught], "p_cam": P,

@@ -39,7 +39,7 @@ class FrameKeypoints:
 def detect_keypoints(frame: Frame, cfg: EstimateConfig) -> FrameKeypoints:
     """Detect the frame's SIFT keypoints (once per frame; every object uses them)."""
     t0 = time.perf_counter()
-    kp, desc = detect_sift(frame.rgb, contrast_threshold=cfg.sift_contrast_threshold)
+    kp, desc = detect_sift(frame.rgb, contrast_threshold=cfg.sift.contrast_threshold)
     return FrameKeypoints(kp.xy, np.deg2rad(kp.angle_deg), desc, time.perf_counter() - t0)
 
 
@@ -52,13 +52,14 @@ def measure_keypoints(
 
     Returns a dict of arrays for the kept keypoints and ``keep`` (bool mask over the input).
     """
+    ks = cfg.keypoints
     return measure_keypoint_geometry(
         frame.depth, frame.depth_sd, frame.K, uv, angle,
-        depth_window_px=cfg.depth_window_px, max_depth_spread_m=cfg.max_depth_spread_m,
-        pixel_sd_px=cfg.pixel_sd_px, normal_window_px=cfg.normal_window_px,
-        normal_fit_iterations=cfg.normal_fit_iterations, normal_sd_margin=cfg.normal_sd_margin,
-        normal_max_tilt_deg=cfg.normal_max_tilt_deg, normal_sd_min_deg=cfg.normal_sd_min_deg,
-        cone_prior_deg=cfg.cone_prior_deg,
+        depth_window_px=ks.depth_window_px, max_depth_spread_m=ks.max_depth_spread_m,
+        pixel_sd_px=ks.pixel_sd_px, normal_window_px=ks.normal_window_px,
+        normal_fit_iterations=ks.normal_fit_iterations, normal_sd_margin=ks.normal_sd_margin,
+        normal_max_tilt_deg=ks.normal_max_tilt_deg, normal_sd_min_deg=ks.normal_sd_min_deg,
+        cone_prior_deg=ks.cone_prior_deg,
     )  # fmt: skip
 
 
@@ -88,11 +89,11 @@ def inject_wrong_matches(
 def taught_search(model, cfg: EstimateConfig):
     """What :func:`match_sift` searches: the taught descriptors (``match_method: exact``) or
     a FLANN index over them (``flann``), built once per model and cached on it."""
-    if cfg.match_method != "flann":
+    if cfg.sift.match_method != "flann":
         return model.features.descriptors
-    return model_cached(model, "_sift_index", (cfg.flann_trees, cfg.flann_checks),
-                        lambda: sift_index(model.features.descriptors, cfg.flann_trees,
-                                           cfg.flann_checks))  # fmt: skip
+    return model_cached(model, "_sift_index", (cfg.sift.flann_trees, cfg.sift.flann_checks),
+                        lambda: sift_index(model.features.descriptors, cfg.sift.flann_trees,
+                                           cfg.sift.flann_checks))  # fmt: skip
 
 
 def matched_keypoints(
@@ -109,15 +110,15 @@ def matched_keypoints(
     if not len(sel) or not len(feats):
         return None
     mt = match_sift(kps.desc[sel], taught_search(model, cfg), feats.positions,
-                    ratio=cfg.match_ratio, taught_groups=feats.sym_group)  # fmt: skip
+                    ratio=cfg.sift.match_ratio, taught_groups=feats.sym_group)  # fmt: skip
     q_idx = sel[mt.query]
     meas, keep = measure_keypoints(frame, kps.xy[q_idx], kps.angle[q_idx], cfg)
     taught = mt.train[keep]
     ratio = mt.ratio[keep]
-    if cfg.outlier_fraction > 0:  # robustness experiments only (configs/estimate.yaml)
-        rng = np.random.default_rng([frame.scene_id, frame.im_id, 7 + cfg.outlier_seed])
-        taught = inject_wrong_matches(taught, feats.positions, cfg.outlier_fraction, rng)
-    order = np.argsort(ratio, kind="stable")[: cfg.max_features]  # most distinctive first
+    if cfg.sift.outlier_fraction > 0:  # robustness experiments only (configs/estimate.yaml)
+        rng = np.random.default_rng([frame.scene_id, frame.im_id, 7 + cfg.sift.outlier_seed])
+        taught = inject_wrong_matches(taught, feats.positions, cfg.sift.outlier_fraction, rng)
+    order = np.argsort(ratio, kind="stable")[: cfg.sift.max_features]  # most distinctive first
     if not len(order):
         return None
     return {k: v[order] for k, v in meas.items()}, taught[order], ratio[order]

@@ -49,11 +49,12 @@ def features(
     # Features share error sources (depth bias, texture aliasing); treating them as independent
     # makes the fused posterior too sharp. Inflating each feature's covariance by κ (tempering
     # its likelihood by 1/κ) accounts for that.
-    infl = cfg.covariance_inflation
+    ks = cfg.keypoints
+    infl = cfg.shared_error.covariance_inflation
     mixtures = object_pose_mixtures(
         meas["P"], infl * meas["cov_P"], meas["normal"], widen(meas["normal_sd"], infl),
-        meas["dir"], np.full(n, widen(np.deg2rad(cfg.angle_sd_deg), infl)),
-        hyp_f, hyp_p, hyp_n, hyp_r, np.full(n, cfg.p_wrong), box, cfg.split_tolerance,
+        meas["dir"], np.full(n, widen(np.deg2rad(ks.angle_sd_deg), infl)),
+        hyp_f, hyp_p, hyp_n, hyp_r, np.full(n, ks.p_wrong), box, ks.split_tolerance,
     )  # fmt: skip
     matches = {"uv": meas["uv"], "p_obj": feats.positions[taught], "p_cam": meas["P"],
                "kind": np.full(n, KIND_SIFT)}  # fmt: skip
