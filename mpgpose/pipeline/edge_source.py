@@ -5,13 +5,13 @@ For each object of a frame:
 1. line segments of the frame (LSD, once per frame, :func:`prepare`), lifted to 3-D with the
    depth beside them and kept only on real 3-D edges (:mod:`mpgpose.perception.edges`);
 2. those whose image midpoint lies inside the object's region and whose 3-D length is at least
-   ``edge_min_length_m``, longest first, at most ``edge_max_features``;
+   ``edges.min_length_m``, longest first, at most ``edges.max_features``;
 3. each matched to every model edge (``model.edges``, taught) it may be: every edge at least as
-   long as the visible segment (up to ``edge_length_tolerance``), both senses of its direction,
+   long as the visible segment (up to ``edges.length_tolerance``), both senses of its direction,
    and for a silhouette either adjacent face as the visible one
    (:func:`mpgpose.sensors.edge.edge_hypotheses`) -> one object-pose mixture per segment
    (:func:`mpgpose.sensors.edge.edge_pose_mixtures`) with a uniform component of weight
-   ``edge_p_wrong``.
+   ``edges.p_wrong``.
 
 ``rank`` (fusion order, on the ratio-test scale ``[0, 1]``, lower first):
 ``edge_rank_base + (1 − edge_rank_base)(1 − ℓ / L_max)`` with ``ℓ`` the visible length and

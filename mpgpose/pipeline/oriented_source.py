@@ -5,30 +5,31 @@ search of :mod:`mpgpose.perception.oriented_search` (this module unpacks the con
 it, :func:`search`), steps 4-5 build the mixtures here:
 
 1. **Scene oriented points**: the depth inside the object's region, back-projected, normals by
-   local PCA (towards the camera), voxel-averaged at ``voxel = oriented_voxel_frac ×
-   diameter``, FPFH at ``oriented_fpfh_radius_frac × diameter``
+   local PCA (towards the camera), voxel-averaged at ``voxel = voxel_frac × diameter``, FPFH
+   at ``fpfh_radius_frac × diameter`` (settings of the ``oriented_points`` section)
    (:func:`mpgpose.perception.geometric.scene_oriented_points`). The model's oriented points,
    FPFH and point-pair table come from the mesh (:mod:`mpgpose.objects.shape_features`).
 2. **Matching by pairs of oriented points**: one oriented point fixes the pose only up to the
-   rotation about its normal; a pair pins it. Every ``oriented_ref_step``-th scene point is paired
-   with its neighbours and the pairs vote, through the model's point-pair-feature table, for a
-   (model point, rotation about the normal) (Drost et al. 2010; optionally only for the model
-   points among its ``oriented_fpfh_knn`` nearest FPFH neighbours). The peaks are pose
-   hypotheses.
+   rotation about its normal; a pair pins it. Every ``oriented_points.ref_step``-th scene
+   point is paired with its neighbours and the pairs vote, through the model's
+   point-pair-feature table, for a (model point, rotation about the normal) (Drost et al.
+   2010; optionally only for the model points among its ``oriented_points.fpfh_knn`` nearest
+   FPFH neighbours). The peaks are pose hypotheses.
 3. **Verification**: each hypothesis is scored against the depth image (model points facing
-   the camera whose measured depth agrees, minus ``oriented_violation_weight`` × those where
-   the camera sees through the object or that would be visible outside the object's region;
-   with a region, times the fraction of the region's box the agreeing points span, against
-   poses hidden behind the visible surfaces);
-   the best ``oriented_refine`` are refined by point-to-plane ICP on the region's depth and
-   re-scored; the best one decides which scene points match which model points (nearest model
-   point within ``oriented_assoc_tol_m``, normals within ``oriented_assoc_normal_deg``).
-4. **Sensor model** (:mod:`mpgpose.sensors.oriented_point`): ``oriented_pairs`` well separated
-   matched pairs give one pinned component each; the other matched points (spread over the
-   object by farthest-point sampling) give rings of ``oriented_ring`` components about their
-   normals. Every mixture carries a uniform component of weight ``oriented_p_wrong``.
-5. **Shape symmetries** (``shape_symmetries``; :mod:`mpgpose.objects.shape_symmetry`): depth
-   cannot tell apart poses related by a rotational symmetry of the mesh's shape, so every
+   the camera whose measured depth agrees, minus ``oriented_points.violation_weight`` × those
+   where the camera sees through the object or that would be visible outside the object's
+   region; with a region, times the fraction of the region's box the agreeing points span,
+   against poses hidden behind the visible surfaces); the best ``oriented_points.refine`` are
+   refined by point-to-plane ICP on the region's depth and re-scored; the best one decides
+   which scene points match which model points (nearest model point within
+   ``oriented_points.assoc_tol_m``, normals within ``oriented_points.assoc_normal_deg``).
+4. **Sensor model** (:mod:`mpgpose.sensors.oriented_point`): ``oriented_points.pairs`` well
+   separated matched pairs give one pinned component each; the other matched points (spread
+   over the object by farthest-point sampling) give rings of ``oriented_points.ring``
+   components about their normals. Every mixture carries a uniform component of weight
+   ``oriented_points.p_wrong``.
+5. **Shape symmetries** (``shape_symmetry.enabled``; :mod:`mpgpose.objects.shape_symmetry`):
+   depth cannot tell apart poses related by a rotational symmetry of the mesh's shape, so every
    hypothesis ``(p, m)`` is also made as ``(S p, R_S m)`` for each symmetry ``S``; an
    alternative refined pose that is such a twin of the best one is not matched again.
 
@@ -117,8 +118,8 @@ def _symmetric_copies(syms: list, owner: np.ndarray, *arrays: np.ndarray) -> tup
 def _noise(frame: Frame, cfg: EstimateConfig, P: np.ndarray, n_cam: np.ndarray, voxel: float):
     """Pixels ``uv (a,2)``, covariances ``(a,3,3)`` and normal sds ``(a,)`` (rad) of the matched
     scene points ``P (a,3)`` with normals ``n_cam``: depth sd along the normal (at least
-    ``oriented_point_sd_m``), ``oriented_tangent_sd_frac`` voxels across, all inflated by
-    ``covariance_inflation``."""
+    ``oriented_points.point_sd_m``), ``oriented_points.tangent_sd_frac`` voxels across, all
+    inflated by ``shared_error.covariance_inflation``."""
     oc = cfg.oriented_points
     uv = project(frame.K, P)
     H, W = frame.depth.shape

@@ -6,9 +6,9 @@ the user's own detector (for that, call :func:`mpgpose.sensors.point.point_mixtu
 ``(P, Σ_P, p_obj)`` arrays directly). This source uses the SIFT detection and matching of
 the SIFT source (:mod:`mpgpose.pipeline.sift_matches`, not a copy) and keeps of each match only the
 3-D point and its covariance; each becomes a covering mixture over SO(3)
-(:func:`mpgpose.sensors.point.point_mixtures`, ``point_rotations`` components) with a uniform
-component of weight ``p_wrong``. A match with several symmetric copies of its taught feature
-gets one covering per copy, sharing the weight: the copies are the same as the SIFT source's
+(:func:`mpgpose.sensors.point.point_mixtures`, ``points.rotations`` components) with a uniform
+component of weight ``keypoints.p_wrong``. A match with several symmetric copies of its taught
+feature gets one covering per copy, sharing the weight: the copies are the same as the SIFT source's
 (:func:`~mpgpose.pipeline.source_common.symmetric_hypotheses`: the discrete symmetries of
 ``models_info``, else the taught symmetry groups).
 

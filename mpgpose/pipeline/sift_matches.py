@@ -5,7 +5,7 @@ directions) and the point-only source (:mod:`mpgpose.pipeline.point_source`: bar
 detection once per frame (:func:`detect_keypoints`), matching to the taught descriptors in an
 object's region, measurement from the depth (:func:`measure_keypoints`, the configuration
 unpacked for :mod:`mpgpose.perception.keypoint_geometry`: point, covariance, plane-fit normal,
-direction of the keypoint angle) and the cap ``max_features``
+direction of the keypoint angle) and the cap ``sift.max_features``
 (:func:`matched_keypoints`).
 """
 
@@ -102,7 +102,7 @@ def matched_keypoints(
     """The measured SIFT matches of ``model`` in ``region``, most distinctive first.
 
     Matching (ratio test), measurement (:func:`measure_keypoints`), the optional injection of
-    wrong matches (``outlier_fraction``) and the cap ``max_features``. Returns
+    wrong matches (``sift.outlier_fraction``) and the cap ``sift.max_features``. Returns
     ``(measurements, taught index (n,), ratio (n,))`` or None when nothing matched.
     """
     sel = in_region(kps.xy, region)
