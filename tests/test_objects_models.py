@@ -99,6 +99,11 @@ def test_taught_model_loads_and_is_consistent():
     k = np.argmin(np.abs(np.abs(f.positions) - half), axis=1)
     assert np.median(np.abs(f.normals[np.arange(len(f)), k])) > 0.999
     assert m.edges is not None and len(m.edges) == 12
+    # where stored shape features would be looked for: the taught folder, however it was named
+    assert m.taught_dir == MODELS / "taught" / "obj_000001"
+    assert (
+        load_model(MODELS / "taught" / "obj_000001").taught_dir == MODELS / "taught" / "obj_000001"
+    )
 
 
 def test_feature_loader_errors(tmp_path):
