@@ -150,6 +150,9 @@ _SHAPES = {"coarse_points": (None, 3), "coarse_normals": (None, 3), "coarse_fpfh
 
 def _read_npz(path: Path) -> dict:
     """The arrays of a stored file; anything unreadable or malformed is an InputError."""
+    if not zipfile.is_zipfile(path):  # np.load would call other bytes "pickled data"
+        raise InputError("not a shape-features file (expected a .npz zip archive); delete it or "
+                         "re-run `mpgpose teach`", file=str(path))  # fmt: skip
     try:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in ("header", *_SHAPES)}
