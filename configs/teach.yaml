@@ -1,7 +1,7 @@
 # Teaching parameters of `mpgpose teach` (all optional; these are the defaults).
 # Use with `mpgpose teach models --config configs/teach.yaml`; command-line options override.
 # (The oriented points' shape features, shape_features.npz, are stored for the estimator's default
-# oriented_* settings unless `--no-shape-features`; they have no setting here: docs/models.md.)
+# oriented_points settings unless `--no-shape-features`; they have no setting here: docs/models.md.)
 teach:
   n_views: 80              # view directions on a Fibonacci sphere around the mesh centre
   distances: [0.45, 0.8]   # camera distances (m); every direction is rendered at each

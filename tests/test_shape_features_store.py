@@ -38,10 +38,10 @@ def _params(**kw) -> dict:
 def test_default_params_are_the_estimators_defaults():
     from mpgpose.pipeline.config import EstimateConfig
 
-    c = EstimateConfig()
+    oc = EstimateConfig().oriented_points  # the section oriented_source reads
     assert sfm.DEFAULT_PARAMS == sfm.shape_params(
-        c.oriented_voxel_frac, c.oriented_fpfh_radius_frac, c.oriented_ppf_angle_deg,
-        c.oriented_ppf_max_per_bin)  # fmt: skip
+        oc.voxel_frac, oc.fpfh_radius_frac, oc.ppf_angle_deg, oc.ppf_max_per_bin
+    )
 
 
 def test_stored_features_equal_rebuilt_ones(taught_box, monkeypatch):

@@ -203,7 +203,7 @@ def teach_cmd(
         "--min-edge-length", help="Edges: shortest straight edge kept (metres).")] = 0.01,
     shape_features: Annotated[bool, typer.Option(
         "--shape-features/--no-shape-features", help="Also store the oriented points' shape "
-        "features (shape_features.npz, built for the estimator's default oriented_* settings; "
+        "features (shape_features.npz, built for the estimator's default oriented_points settings; "
         "without it they are built from the mesh in every estimate process).")] = True,
     progress: Annotated[bool, typer.Option(
         "--progress/--no-progress", help="Show a progress bar.")] = True,

@@ -39,8 +39,8 @@ BUILDER_VERSION = 1
 #: Surface samples of the coarse and the dense oriented points, and their generator's seed.
 N_COARSE, N_DENSE, SEED = 40_000, 80_000, 0
 #: The parameters ``mpgpose teach`` stores the features for: the estimator's defaults
-#: (``oriented_voxel_frac``, ``oriented_fpfh_radius_frac``, ``oriented_ppf_angle_deg``,
-#: ``oriented_ppf_max_per_bin`` of mpgpose.pipeline.config; a test keeps them equal).
+#: (``oriented_points.voxel_frac``, ``.fpfh_radius_frac``, ``.ppf_angle_deg``,
+#: ``.ppf_max_per_bin`` of mpgpose.pipeline.config; a test keeps them equal).
 DEFAULT_PARAMS = {"voxel_frac": 0.05, "fpfh_radius_frac": 0.2, "ppf_angle_deg": 12.0,
                   "ppf_max_per_bin": 256}  # fmt: skip
 
