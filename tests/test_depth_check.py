@@ -90,3 +90,23 @@ def test_nearest_depth_window_forgives_a_misaligned_silhouette():
     v1, _, _ = depth_agreement(R, t, pts, nrm, K, depth, 0.015)
     v7, _, _ = depth_agreement(R, t, pts, nrm, K, depth, 0.015, depth_near=near)
     assert v1[0] == 1.0 and v7[0] == 0.0
+
+
+def test_projected_surface_pixels_honour_the_camera_skew():
+    """project_surface rounds the pinhole projection with skew K[0,1]: checked against the
+    projection written out per point (u = (fx x + s y) / z + cx, v = fy y / z + cy)."""
+    from mpgpose.sensors.depth_check import project_surface
+
+    rng = np.random.default_rng(4)
+    K = np.array([[600.0, 35.0, 320.0], [0.0, 590.0, 240.0], [0.0, 0.0, 1.0]])
+    pts = rng.uniform(-0.05, 0.05, (50, 3))
+    normals = np.tile([0.0, 0.0, -1.0], (50, 1))  # facing the camera
+    R, t = np.eye(3)[None], np.array([[0.01, -0.02, 0.8]])
+    z, u, v, front, inside = project_surface(R, t, pts, normals, K, (480, 640), 0.0)
+    p = pts + t[0]
+    u_ref = np.rint((K[0, 0] * p[:, 0] + K[0, 1] * p[:, 1]) / p[:, 2] + K[0, 2])
+    v_ref = np.rint(K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2])
+    assert inside.all()
+    np.testing.assert_array_equal(u[0], u_ref)
+    np.testing.assert_array_equal(v[0], v_ref)
+    np.testing.assert_allclose(z[0], p[:, 2])

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..geometry.camera import back_project, project
 from ..geometry.surface import sample_surface
 from ..perception.geometric import icp_refine
 
@@ -320,7 +321,7 @@ def depth_region_points(
     front = pc[:, 2] > 1e-6
     if not front.any():
         return np.zeros((0, 3))
-    uv = (pc[front] @ K.T)[:, :2] / (pc[front] @ K.T)[:, 2:3]
+    uv = project(K, pc[front])
     u0, v0 = np.floor(uv.min(0)).astype(int) - margin_px
     u1, v1 = np.ceil(uv.max(0)).astype(int) + margin_px
     u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W - 1), min(v1, H - 1)
@@ -330,9 +331,7 @@ def depth_region_points(
     vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
     good = np.isfinite(z) & (z > 0)
     z, uu, vv = z[good], uu[good], vv[good]
-    x = (uu - K[0, 2]) * z / K[0, 0]
-    y = (vv - K[1, 2]) * z / K[1, 1]
-    p = np.stack([x, y, z], axis=1)
+    p = back_project(K, np.stack([uu, vv], axis=1), z)
     centre = model_pts.mean(0) @ R.T + t
     return p[np.linalg.norm(p - centre, axis=1) < radius_factor * diameter]
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry import quat_to_matrix
+from ..geometry.camera import project
 from ..geometry.chart import from_chart
 
 
@@ -73,8 +74,8 @@ def project_surface(
     n = np.einsum("hij,sj->hsi", R, normals)
     front = (-np.sum(n * p, axis=2) > min_cos * np.linalg.norm(p, axis=2)) & (p[..., 2] > 1e-3)
     z = np.maximum(p[..., 2], 1e-3)
-    u = np.rint(K[0, 0] * p[..., 0] / z + K[0, 2]).astype(np.int64)
-    v = np.rint(K[1, 1] * p[..., 1] / z + K[1, 2]).astype(np.int64)
+    uv = np.rint(project(K, np.concatenate([p[..., :2], z[..., None]], axis=-1))).astype(np.int64)
+    u, v = uv[..., 0], uv[..., 1]
     inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
     return z, np.clip(u, 0, w - 1), np.clip(v, 0, h - 1), front, inside
 
