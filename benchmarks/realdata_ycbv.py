@@ -313,6 +313,8 @@ def main() -> None:
     ap.add_argument("--variants", default="op,sift_op")
     ap.add_argument("--datasets", default="ycbv,lmo")
     ap.add_argument("--force", action="store_true", help="recompute finished runs")
+    ap.add_argument("--text", type=Path, default=ROOT / "benchmarks" / "realdata_ycbv_latest.txt",
+                    help="where the output is also written")  # fmt: skip
     args = ap.parse_args()
     if not YCBV.is_dir() or not LMO.is_dir():
         sys.exit(f"{YCBV} or {LMO} is absent")
@@ -332,7 +334,7 @@ def main() -> None:
             ""]  # fmt: skip
     body = "\n".join(head + report(args.work, variants, datasets, args.force))
     print(body)
-    (ROOT / "benchmarks" / "realdata_ycbv_latest.txt").write_text(body + "\n", encoding="utf-8")
+    args.text.write_text(body + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":
