@@ -290,7 +290,7 @@ def test_depth_only_posterior_keeps_every_pose_the_shape_cannot_tell_apart(rende
     sym = modes(EstimateConfig(features=["oriented_points"]))
     assert sorted(j for _, j, _, _ in sym) == [0, 1, 2, 3]
     assert all(0.2 <= w <= 0.3 and rot < 2.0 and dt < 0.003 for w, _, rot, dt in sym)
-    plain = modes(EstimateConfig(features=["oriented_points"], shape_symmetries=False))
+    plain = modes(EstimateConfig(features=["oriented_points"], shape_symmetry={"enabled": False}))
     assert plain[0][0] > 0.5
 
 

@@ -119,7 +119,7 @@ def test_point_source_on_a_sample_frame():
     sf = SceneFrames("data_samples/saltbox_rgbd", 0)
     frame = sf.load(3, [1]).frame
     model = load_model("models/taught/obj_000001")
-    cfg = EstimateConfig(features=["points"], max_features=10)
+    cfg = EstimateConfig(features=["points"], sift={"max_features": 10})
     fs = point_source.features(frame, model, cfg, point_source.prepare(frame, cfg), None)
     assert 0 < len(fs) <= 10
     assert np.all((fs.rank >= 0) & (fs.rank <= 1)) and np.all(np.diff(fs.rank) >= 0)
@@ -147,7 +147,7 @@ def test_point_source_copies_follow_the_models_info_symmetries():
     model = load_model("models/taught/obj_000002")
     syms = model.info.symmetries_discrete
     assert len(syms) == 2
-    cfg = EstimateConfig(features=["points"], max_features=6)
+    cfg = EstimateConfig(features=["points"], sift={"max_features": 6})
     fs = point_source.features(frame, model, cfg, point_source.prepare(frame, cfg), None)
     assert len(fs) > 0
     assert all(len(m) == 3 * cfg.point_rotations for m in fs.mixtures)
