@@ -1,8 +1,6 @@
 """``mpgpose calibrate``: fit the noise parameters that make posteriors honest for a sensor
 (docs/calibrate.md); the library part is :mod:`mpgpose.pipeline.calibrate`."""
 
-from __future__ import annotations
-
 import datetime
 import json
 import sys

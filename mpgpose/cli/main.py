@@ -28,6 +28,7 @@ _COMMAND_MODULES = [
     "mpgpose.cli.depth_cmd",
     "mpgpose.cli.estimate_cmd",
     "mpgpose.cli.export_bop_cmd",
+    "mpgpose.cli.calibrate_cmd",
 ]
 
 for _name in _COMMAND_MODULES:
