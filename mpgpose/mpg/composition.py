@@ -15,8 +15,8 @@ first into narrower pieces (:mod:`mpgpose.mpg.splitting`), so the curvature of t
 lever sweeps is kept. Where both rotations are wide, the sum of the tangent-space covariances
 is too narrow (rms angle 14 % short at 45° per axis on both sides): the rotation block is
 refitted so that the quaternion second moment ``E[q qᵀ]``, which composes exactly, is matched
-(:mod:`mpgpose.mpg.rotation_moments`). An exactly known pose is an MPG-free argument: a tuple ``(q, t)`` or a 4×4
-matrix.
+(:mod:`mpgpose.mpg.rotation_moments`). An exactly known pose is an MPG-free argument: a tuple
+``(q, t)`` or a 4×4 matrix.
 """
 
 from __future__ import annotations
@@ -37,11 +37,12 @@ from ..geometry import (
 )
 from .mixture import MPG, Box
 from .rotation_moments import compose_moments, fit_to_moment, quaternion_moment, sqrtm
-from .splitting import MAX_PIECES_PER_AXIS, lever_split_factors, split_components
+from .splitting import COVERAGE_SD, MAX_PIECES_PER_AXIS, lever_split_factors, split_components
 
 # Ratio of the lever's curvature displacement to the translation sd above which components are
 # split. KL(exact || composed) grows about as 3 ρ² unsplit (ρ 0.19: 0.10; 0.12: 0.044); at 0.05
-# it is at most 0.018 for rotation sd <= 10° and levers <= 1 m (tests/test_engine_edges.py).
+# (and the grid reaching 3 sd, splitting.COVERAGE_SD) it is 0.005-0.007 at rotation sd 10° with
+# a 1 m lever over three geometries (tests/test_composition.py).
 DEFAULT_SPLIT_TOLERANCE = 0.05
 
 
@@ -100,7 +101,7 @@ def _split_wide(
     sig = lever_split_factors(m_cov, lever, trans_sd, tolerance)
     # Keep the total within a budget: relax the tolerance until the pieces fit.
     for _ in range(20):
-        per_axis = np.minimum(2 * np.ceil(2.5 / sig) + 1, MAX_PIECES_PER_AXIS)
+        per_axis = np.minimum(2 * np.ceil(COVERAGE_SD / sig) + 1, MAX_PIECES_PER_AXIS)
         per_axis = np.where(sig < 1.0, per_axis, 1)
         if np.sum(np.prod(per_axis, axis=1)) <= max_pieces:
             break

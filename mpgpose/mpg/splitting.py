@@ -20,9 +20,14 @@ import numpy as np
 from ..linalg import logsumexp
 from .normalization import log_normalizer
 
-# Pieces per split axis at most: 15 left a 40° rotation sd with a 0.23 m lever at KL 0.19
-# (tests/test_composition.py::test_inverse_kl), 21 gives 0.04 (9261 pieces).
-MAX_PIECES_PER_AXIS = 21
+# Pieces per split axis at most, and how far (in standard deviations of the piece means'
+# spread) the grid of piece means reaches. The reach bounds the tails: at 2.5 sd a 10° rotation
+# sd with a 1 m lever stayed at KL 0.023-0.032 over three geometries however fine the pieces
+# (finer pieces thin the tails further: 0.039-0.048 at 25 per axis), at 3 sd it is 0.005-0.007.
+# 3 sd needs 25 per axis where 21 sufficed at 2.5 sd (a 40° rotation sd with a 0.23 m lever
+# inverts at KL 0.033; 21 at 3 sd: 0.081; 21 at 2.5 sd: 0.040; 15 at 2.5 sd: 0.19).
+MAX_PIECES_PER_AXIS = 25
+COVERAGE_SD = 3.0
 
 
 def split_grid(sigma: float) -> tuple[np.ndarray, np.ndarray, float]:
@@ -34,12 +39,12 @@ def split_grid(sigma: float) -> tuple[np.ndarray, np.ndarray, float]:
     if sigma >= 1.0:
         return np.zeros(1), np.ones(1), 1.0
     half_max = (MAX_PIECES_PER_AXIS - 1) // 2
-    # A grid of spacing sigma must reach 2.5 standard deviations of the means' spread; with the
-    # piece cap reached, widen the pieces instead of leaving gaps between them.
-    while 2.5 * np.sqrt(1.0 - sigma**2) / sigma > half_max + 1e-9:
+    # A grid of spacing sigma must reach COVERAGE_SD standard deviations of the means' spread;
+    # with the piece cap reached, widen the pieces instead of leaving gaps between them.
+    while COVERAGE_SD * np.sqrt(1.0 - sigma**2) / sigma > half_max + 1e-9:
         sigma = min(1.0, sigma * 1.02)
     s_means = np.sqrt(1.0 - sigma**2)
-    half = min(int(np.ceil(2.5 * s_means / sigma)), half_max)
+    half = min(int(np.ceil(COVERAGE_SD * s_means / sigma)), half_max)
     if half == 0:
         return np.zeros(1), np.ones(1), 1.0
     m = sigma * np.arange(-half, half + 1)
