@@ -1,8 +1,9 @@
 """``mpgpose calibrate`` (mpgpose/pipeline/calibrate.py, mpgpose/cli/calibrate_cmd.py).
 
-The references are independent of the code under test: the density and coverage maths against
-mpgpose.evaluation.uncertainty (a separate implementation, per mixture), the fit against the
-noise injected into the GT (its sd is known), the posteriors against ``estimate_object``.
+The references are independent of the code under test: the batched density against
+mpgpose.mpg.scoring's per-mixture symmetrized density (a separate implementation), the fit
+against the noise injected into the GT (its sd is known), the posteriors against
+``estimate_object``.
 """
 
 from __future__ import annotations
@@ -19,9 +20,9 @@ from scipy.spatial.transform import Rotation
 
 import mpgpose.cli.calibrate_cmd  # noqa: F401  (registers the command before main.py lists it)
 from mpgpose.evaluation.metrics import symmetry_transformations
-from mpgpose.evaluation.uncertainty import hdr_coverage, symmetrized_log_pdf
 from mpgpose.io.bop import ModelInfo
 from mpgpose.mpg.mixture import MPG, Box
+from mpgpose.mpg.scoring import symmetrized_log_pdf
 from mpgpose.pipeline import calibrate as C
 from mpgpose.pipeline.estimator import EstimateConfig, add_shared_error, estimate_object
 from mpgpose.pipeline.frame_task import load_models
@@ -80,23 +81,6 @@ def test_twin_table_equals_the_evaluation_density():
                                     i.q_gt, i.t_gt, i.R_sym, i.t_sym)[0]
                 for i in insts]  # fmt: skip
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(
-            [C.symmetrized_log_pdf(add_shared_error(i.posteriors[()], rot, trans), i.q_gt,
-                                   i.t_gt, i.R_sym, i.t_sym)[0] for i in insts], want,
-            rtol=1e-9, atol=1e-9)  # fmt: skip
-
-
-def test_hdr_membership_equals_the_evaluation_coverage():
-    rng = np.random.default_rng(4)
-    levels = (0.5, 0.9, 0.95)
-    for info in _infos():
-        inst = _instance(rng, info)
-        m = inst.posteriors[()]
-        got = C.hdr_inside(m, inst, levels, 400, np.random.default_rng(7))
-        R, t = (inst.R_sym, inst.t_sym) if len(inst.R_sym) > 1 else (None, None)
-        want = hdr_coverage(m, inst.q_gt, inst.t_gt, levels, 400, np.random.default_rng(7),
-                            R, t)[0][0]  # fmt: skip
-        np.testing.assert_array_equal(got, want)
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""NLL and HDR coverage (mpgpose.evaluation.uncertainty) against independent references."""
+"""NLL and HDR coverage (mpgpose.mpg.scoring) against independent references."""
 
 from __future__ import annotations
 
@@ -8,16 +8,16 @@ from scipy.integrate import quad
 from scipy.stats import multivariate_normal
 
 from mpgpose.evaluation.metrics import symmetry_transformations
-from mpgpose.evaluation.uncertainty import (
+from mpgpose.geometry import from_chart, matrix_to_quat, qmul, rotate, to_chart
+from mpgpose.io.bop import ModelInfo
+from mpgpose.mpg.mixture import MPG, PG
+from mpgpose.mpg.scoring import (
     NOMINAL_LEVELS,
     calibration_curve,
     hdr_coverage,
     nll,
     symmetrized_log_pdf,
 )
-from mpgpose.geometry import from_chart, matrix_to_quat, qmul, rotate, to_chart
-from mpgpose.io.bop import ModelInfo
-from mpgpose.mpg.mixture import MPG, PG
 
 P0 = np.array([0.8, 0.2, -0.4, 0.4]) / np.linalg.norm([0.8, 0.2, -0.4, 0.4])
 

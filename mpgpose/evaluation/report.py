@@ -42,9 +42,9 @@ from ..io.bop import (
 from ..io.dataset import RESULTS_CSV, STATUS_JSON, SUMMARY_JSON, list_scenes, object_stem
 from ..io.mixture_files import load_mixture
 from ..mpg.modes import main_mode
+from ..mpg.scoring import COVERAGE_LEVELS, NOMINAL_LEVELS, calibration_curve, hdr_coverage, nll
 from . import metrics as M
 from .baselines import kabsch_icp, load_matches, pnp_ransac, sample_surface
-from .uncertainty import COVERAGE_LEVELS, NOMINAL_LEVELS, calibration_curve, hdr_coverage, nll
 
 FORMAT = "mpgpose.evaluation/1"
 METHODS = ("mpgpose", "pnp", "kabsch_icp")

@@ -20,7 +20,7 @@ Cost: every (frame, object) runs the feature sources once per distinct value of 
 keys and the reasoning once per grid point; the shared-error fit is a few hundred evaluations
 of the log density at the GT, all posteriors at once (:class:`TwinTable`).
 
-Densities and coverage follow :mod:`mpgpose.evaluation.uncertainty` (same units: w.r.t.
+Densities and coverage follow :mod:`mpgpose.mpg.scoring` (same units: w.r.t.
 ``dS dt``, SO(3) volume π²): for an object with symmetry transformations ``{S_s}`` (identity
 first; models_info, e.g. :func:`mpgpose.evaluation.metrics.symmetry_transformations`) the score
 is the symmetrized density ``p̄(T) = (1/S) Σ_s p(T ∘ S_s)`` at the GT; the GT lies inside the
@@ -41,13 +41,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.optimize import minimize
-from scipy.special import logsumexp
 
 from ..errors import InputError
 from ..geometry import matrix_to_quat, qmul, rotate
 from ..geometry.chart import to_chart
 from ..mpg.mixture import LOG_PI2, MPG
 from ..mpg.normalization import log_normalizer
+from ..mpg.scoring import hdr_coverage
 from . import estimator as est
 from .config import EstimateConfig
 from .feature_set import combine
@@ -432,32 +432,12 @@ def fit_shared_error(table: TwinTable, mask: np.ndarray, start=(0.5, 0.002)) -> 
 
 
 # ---------------------------------------------------------------------- coverage
-def symmetrized_log_pdf(m: MPG, q: np.ndarray, t: np.ndarray, R_sym, t_sym) -> np.ndarray:
-    """``log p̄(q, t) = log (1/S) Σ_s p((q, t) ∘ S_s)`` at ``q (n,4)``, ``t (n,3)`` -> ``(n,)``."""
-    q = np.asarray(q, float).reshape(-1, 4)
-    t = np.asarray(t, float).reshape(-1, 3)
-    q_s = matrix_to_quat(np.asarray(R_sym, float))
-    n, S = len(q), len(q_s)
-    out = np.empty(n)
-    step = max(1, 200_000 // S)  # bounds the (queries x twins) table
-    for a in range(0, n, step):
-        qa, ta = q[a : a + step, None, :], t[a : a + step, None, :]
-        qq = qmul(np.broadcast_to(qa, (len(qa), S, 4)), q_s[None])
-        tt = rotate(np.broadcast_to(qa, (len(qa), S, 4)), np.asarray(t_sym)[None]) + ta
-        ld = m.log_pdf(qq.reshape(-1, 4), tt.reshape(-1, 3)).reshape(len(qa), S)
-        out[a : a + step] = logsumexp(ld, axis=1) - np.log(S)
-    return out
-
-
-def hdr_inside(m: MPG, inst: Instance, levels, n_samples: int,
-               rng: np.random.Generator) -> np.ndarray:  # fmt: skip
-    """Whether ``inst``'s GT lies inside each α-highest-density region of ``m`` ``(L,)``:
-    ``p̄(T_gt)`` above the ``1 − α`` quantile of ``p̄`` over ``n_samples`` exact samples."""
-    qs, ts, _ = m.sample(int(n_samples), rng)
-    ld_s = symmetrized_log_pdf(m, qs, ts, inst.R_sym, inst.t_sym)
-    ld_gt = symmetrized_log_pdf(m, inst.q_gt, inst.t_gt, inst.R_sym, inst.t_sym)[0]
-    thr = np.quantile(np.where(np.isfinite(ld_s), ld_s, -1e300), 1.0 - np.asarray(levels))
-    return ld_gt > thr
+def _inside(m: MPG, inst: Instance, levels, n_samples: int,
+            rng: np.random.Generator) -> np.ndarray:  # fmt: skip
+    """Whether ``inst``'s GT lies inside each level's highest-density region of ``m`` ``(L,)``
+    (:func:`mpgpose.mpg.scoring.hdr_coverage`, as ``mpgpose evaluate`` scores it)."""
+    return hdr_coverage(m, inst.q_gt, inst.t_gt, levels, n_samples, rng, inst.R_sym,
+                        inst.t_sym)[0][0]  # fmt: skip
 
 
 def with_shared_error(inst: Instance, point: tuple, cfg: EstimateConfig) -> MPG:
@@ -518,8 +498,8 @@ def select(instances: list[Instance], tables: dict, base: EstimateConfig, grid: 
 def _scores(instances, tables, point, cfg, levels, n_samples, seed, idx) -> tuple:
     """Coverage ``(m, L)`` and log density ``(m,)`` of the instances ``idx`` (seeded each)."""
     ld = tables[point].log_density(*effective_shared(instances, point, cfg))[idx]
-    inside = np.array([hdr_inside(with_shared_error(instances[i], point, cfg), instances[i],
-                                  levels, n_samples, np.random.default_rng([seed, int(i)]))
+    inside = np.array([_inside(with_shared_error(instances[i], point, cfg), instances[i],
+                               levels, n_samples, np.random.default_rng([seed, int(i)]))
                        for i in idx]).reshape(len(idx), len(levels))  # fmt: skip
     return inside, ld
 

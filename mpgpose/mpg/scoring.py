@@ -1,5 +1,8 @@
 """Scoring a pose mixture against the GT: NLL, highest-density-region coverage, calibration.
 
+Used by ``mpgpose evaluate`` (:mod:`mpgpose.evaluation.report`) and ``mpgpose calibrate``
+(:mod:`mpgpose.pipeline.calibrate`); it lives in the engine so both share one implementation.
+
 Densities are those of :meth:`mpgpose.mpg.mixture.MPG.log_pdf`: with respect to ``dS dt``
 (``dS`` the invariant measure on SO(3) with total volume π², ``dt`` Lebesgue in metres³), so an
 NLL is ``−log p(q_gt, t_gt)`` in those units (natural log). It is comparable between methods and
@@ -29,7 +32,7 @@ import numpy as np
 from scipy.special import logsumexp
 
 from ..geometry import matrix_to_quat, qmul, rotate
-from ..mpg.mixture import MPG
+from .mixture import MPG
 
 #: Nominal levels of the calibration curve.
 NOMINAL_LEVELS = np.round(np.arange(0.05, 0.951, 0.05), 2)
@@ -52,7 +55,7 @@ def symmetrized_log_pdf(
         Query translations (metres).
     R_sym, t_sym : (S, 3, 3), (S, 3), optional
         Symmetry transformations ``T_obj_obj`` (see
-        :func:`mpgpose.evaluation.metrics.symmetry_transformations`); ``None``: plain log pdf.
+        ``mpgpose.evaluation.metrics.symmetry_transformations``); ``None``: plain log pdf.
 
     Returns
     -------
