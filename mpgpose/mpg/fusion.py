@@ -66,20 +66,57 @@ def _sides(tA, mA, SA, tB, mB, SB):
     """What every linearization of both sides needs, computed once per call of fuse_pairs.
 
     Side axis first (``0``: A, ``1``: B), coordinates ``[t; x]``: ``L(t*) (2,P,4,4)``,
-    ``−μ (2,P,6)``, ``Σ⁻¹ (2,P,6,6)`` and ``log|Σ_A| + log|Σ_B| (P,)``.
+    ``−μ (2,P,6)``, ``Σ⁻¹ (2,P,6,6)``, ``log|Σ_A| + log|Σ_B| (P,)`` and ``Σ (2,P,6,6)``.
     """
     P = tA.shape[0]
     t, mu, S = np.empty((2, P, 4)), np.empty((2, P, 6)), np.empty((2, P, 6, 6))
     t[0], t[1], mu[0], mu[1], S[0], S[1] = tA, tB, mA, mB, SA, SB
     log_det = 2.0 * np.log(la.cholesky_nan(S).diagonal(axis1=-2, axis2=-1)).sum(axis=(0, 2))
     s_inv = la.inv_nan(S)[:, :, _PERM[:, None], _PERM]
-    return (t @ CONJ_LEFT).reshape(2, P, 4, 4), -mu[:, :, _PERM], s_inv, log_det
+    lc = (t @ CONJ_LEFT).reshape(2, P, 4, 4)
+    return lc, -mu[:, :, _PERM], s_inv, log_det, S[:, :, _PERM[:, None], _PERM]
 
 
 def _subset(pre, idx):
     """The pairs ``idx`` of :func:`_sides`' arrays."""
-    lc, neg_mu, s_inv, log_det = pre
-    return lc[:, idx], neg_mu[:, idx], s_inv[:, idx], log_det[idx]
+    lc, neg_mu, s_inv, log_det, S = pre
+    return lc[:, idx], neg_mu[:, idx], s_inv[:, idx], log_det[idx], S[:, idx]
+
+
+def _gn_product(r, pre):
+    """Gauss–Newton product of both sides linearized at ``r``, in covariance form.
+
+    ``x_S = g(e, x)``, ``e = x_S(r)``, is ``e + J x`` at ``x = 0``, ``J⁻¹ = (I − [e]×)/(1+|e|²)``
+    and ``|det J| = (1+|e|²)²``: side ``S`` is ``|det J|⁻¹ N(y; [μ_t; J⁻¹(μ_x − e)], T Σ Tᵀ)``,
+    ``T = blkdiag(I₃, J⁻¹)``, and the product ``N(m1; m2, S1+S2) N(y; m, P)``. (The
+    information form of :func:`_quadratic_at` loses everything to cancellation where ``r`` is
+    near 180° from a tangent point, ``|e|`` ~ 1e5, as a start rotation can be; this form does
+    not.) Returns, ``[t; x]``, ``mean``, ``cov``, log mass (no ``Z``) and the rotation's
+    decrement² ``m_xᵀ P_xx⁻¹ m_x``.
+    """
+    lc, neg_mu, _, _, S = pre
+    u = lc @ r[:, :, None]  # t_S* ⊗ r, (2,P,4,1)
+    e = u[..., 1:, 0] / u[..., :1, 0]  # x_S(r), (2,P,3)
+    n2 = 1.0 + (e * e).sum(axis=-1)
+    j_inv = (_I3 - skew_fast(e)) / n2[..., None, None]
+    mu = -neg_mu
+    mu[..., 3:] = (j_inv @ (mu[..., 3:] - e)[..., None])[..., 0]
+    T = np.zeros(S.shape)
+    T[..., :3, :3] = _I3
+    T[..., 3:, 3:] = j_inv
+    SS = T @ S @ T.swapaxes(-1, -2)
+    S1, d = SS[0], mu[1] - mu[0]
+    St = S1 + SS[1]
+    L, St_inv = la.cholesky_nan(St), la.inv_nan(St)
+    K = S1 @ St_inv
+    m = mu[0] + (K @ d[:, :, None])[:, :, 0]
+    P = S1 - K @ S1
+    quad = (d * (St_inv @ d[:, :, None])[:, :, 0]).sum(axis=1)
+    log_mass = (-0.5 * quad - np.log(L.diagonal(axis1=1, axis2=2)).sum(axis=1)
+                - 3.0 * _LOG_2PI - 2.0 * np.log(n2).sum(axis=0))  # fmt: skip
+    mx = m[:, 3:]
+    dec = (mx * (la.inv_nan(P[:, 3:, 3:]) @ mx[:, :, None])[:, :, 0]).sum(axis=1)
+    return m, P, log_mass, dec
 
 
 def _quadratic_at(r, pre, gn: bool = True, exact: bool = False):
@@ -99,7 +136,7 @@ def _quadratic_at(r, pre, gn: bool = True, exact: bool = False):
     decrement² ``m_xᵀ (P_xx)⁻¹ m_x`` (0 at the mode); ``n = P`` or ``2P``. NaN where ``H``
     is not positive definite.
     """
-    lc, neg_mu, s_inv, log_det = pre
+    lc, neg_mu, s_inv, log_det, _ = pre
     u = lc @ r[:, :, None]  # t_S* ⊗ r, (2,P,4,1)
     e = u[..., 1:, 0] / u[..., :1, 0]  # x_S(r), (2,P,3)
     sk = skew_fast(e)
@@ -194,7 +231,7 @@ def _gauss_newton(r, pre, iterations, log_prior, gate):
     chart point, the Gauss–Newton product there ``(m, P, log_mass)`` and the Laplace step
     there (``None`` when not evaluated or Gauss–Newton has not converged).
     """
-    m, P, lm, dec = _quadratic_at(r, pre)
+    m, P, lm, dec = _gn_product(r, pre)
     ok = _finite(m, P, lm)
     score = lm + (0.0 if log_prior is None else log_prior)
     if ok.any():
@@ -202,18 +239,19 @@ def _gauss_newton(r, pre, iterations, log_prior, gate):
     idx = np.nonzero(ok)[0]
     if idx.size < len(ok):
         r, m, P, lm, dec, pre = r[idx], m[idx], P[idx], lm[idx], dec[idx], _subset(pre, idx)
-    lap = None
+    moved = False
     for _ in range(max(1, iterations) - 1):
         if idx.size == 0 or not np.any(dec > _GN_DECREMENT):
             break  # converged: the chart is at the mode; another round changes nothing
         # Move the chart to the posterior mean and linearize both sides there again.
         r = from_chart_fast(r, m[:, 3:])
-        n = len(r)
-        mm, PP, ll, dd = _quadratic_at(r, pre, gn=True, exact=True)
-        m, P, lm, dec = mm[:n], PP[:n], ll[:n], dd[:n]
-        lap = mm[n:], PP[n:], ll[n:], dd[n:]
-    if np.any(dec > _GN_DECREMENT):
-        lap = None  # not converged: the Laplace step starts from the Gauss–Newton mean
+        m, P, lm, dec = _gn_product(r, pre)
+        moved = True
+    lap = None
+    if moved and idx.size and not np.any(dec > _GN_DECREMENT):
+        # converged at r (0.001 sd from the mean): the Newton steps to the Laplace mode start
+        # here instead of one more move away
+        lap = _quadratic_at(r, pre, gn=False, exact=True)
     return idx, pre, r, (m, P, lm), lap
 
 
