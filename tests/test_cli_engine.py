@@ -372,10 +372,6 @@ def test_every_command_and_option_has_help(runs):
 
 
 # ---------------------------------------------------------------------- one CLI convention
-# Modules not yet converted to the convention (issue 13): none left; a new one may be listed
-# here while its change is under way.
-_PENDING: set[str] = set()
-_PENDING_COMMANDS: set[str] = set()
 CLI_DIR = Path(__file__).resolve().parents[1] / "mpgpose" / "cli"
 
 
@@ -385,8 +381,6 @@ def test_cli_options_are_annotated():
     import ast
 
     for path in sorted(CLI_DIR.glob("*.py")):
-        if path.name in _PENDING:
-            continue
         tree = ast.parse(path.read_text(encoding="utf-8"))
         for fn in ast.walk(tree):
             if not isinstance(fn, ast.FunctionDef):
@@ -405,7 +399,7 @@ def test_every_writing_command_names_its_output_dash_o_out():
 
     reads_only = {"info", "evaluate"}  # evaluate writes into its RUN folder (--out-json/-csv)
     for name, cmd in typer.main.get_command(app).commands.items():
-        if name in reads_only or name in _PENDING_COMMANDS:
+        if name in reads_only:
             continue
         outs = [p for p in cmd.params if "--out" in getattr(p, "opts", [])]
         assert len(outs) == 1 and set(outs[0].opts) == {"-o", "--out"}, name
