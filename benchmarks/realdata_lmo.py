@@ -9,7 +9,7 @@ Run: ``.venv/bin/python benchmarks/realdata_lmo.py [--work out/bench_lmo] [--var
 2. ``mpgpose estimate DATASET/test/000002 --model WORK/models --gt-boxes --config C`` for each
    variant: ``op`` = ``features: [oriented_points]``, ``sift_op`` = ``[sift, oriented_points]``,
    ``sift`` = ``[sift]``, ``op_nocheck`` = ``op`` with the estimator's depth check off
-   (``depth_check: false``);
+   (``depth_check: {enabled: false}``);
 3. ``mpgpose evaluate`` (PnP RANSAC and Kabsch RANSAC + ICP on the same matches) and a per-object
    table: rotation error (symmetry-aware), translation error, MSSD and MSPD, MSSD / diameter,
    and time per object.
@@ -34,7 +34,7 @@ NAMES = {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox", 11
          12: "holepuncher"}  # fmt: skip
 VARIANTS = {
     "op": "features: [oriented_points]\n",
-    "op_nocheck": "features: [oriented_points]\ndepth_check: false\n",
+    "op_nocheck": "features: [oriented_points]\ndepth_check: {enabled: false}\n",
     "sift_op": "features: [sift, oriented_points]\n",
     "sift": "features: [sift]\n",
 }
