@@ -253,9 +253,7 @@ def _compose_kl(rot_deg, lever_m, seed, n=20_000):
         (4, 0.5, 0.02),
         (5, 0.5, 0.02),
         (10, 0.5, 0.02),
-        # target 0.02 not reached here: measured 0.026 (the 21-per-axis cap binds; the grid
-        # covers 2.5 sd, and 3 sd fixes this case but costs test_inverse_kl[40] its 0.05)
-        (10, 1.0, 0.03),
+        (10, 1.0, 0.02),  # measured 0.005-0.007 (grid to 3 sd, 25 pieces per axis)
     ],
 )
 def test_composition_with_a_lever_arm(rot_deg, lever_m, max_kl):
@@ -278,7 +276,7 @@ def test_inverse_with_a_lever_arm():
     assert d.std() / np.sqrt(len(d)) < 0.005 and d.mean() <= 0.02
 
 
-@pytest.mark.parametrize("sigma", [0.1, 0.2, 0.5])  # 0.1 and 0.2 hit the 15-per-axis cap
+@pytest.mark.parametrize("sigma", [0.1, 0.2, 0.5])  # 0.1 and 0.2 hit the per-axis piece cap
 def test_split_pieces_keep_weight_and_moments(sigma):
     """The pieces of a split carry exactly the parent's weight and, as a mixture, its mean and
     covariance (moments computed here from the pieces, not taken from the splitter)."""
