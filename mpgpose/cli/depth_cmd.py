@@ -10,10 +10,9 @@ import numpy as np
 import typer
 
 from ..errors import InputError
+from ..units import MM
 from ._app import app
 from .options import out_option
-
-MM = 1000.0
 
 
 # ---------------------------------------------------------------------- camera files

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry import quat_from_axis_angle, quat_to_matrix
 from ..io.bop import ModelInfo
 
 #: BOP 2019+ MSSD thresholds, as fractions of the object diameter.
@@ -120,15 +121,6 @@ def model_points(
 
 
 # ---------------------------------------------------------------------- symmetries
-def _axis_angle_matrix(axis: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(n, 3, 3)`` about unit ``axis (3,)`` by ``angles (n,)`` (Rodrigues)."""
-    a = np.asarray(axis, dtype=float)
-    a = a / np.linalg.norm(a)
-    K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-    s, c = np.sin(angles)[:, None, None], np.cos(angles)[:, None, None]
-    return np.eye(3)[None] + s * K[None] + (1.0 - c) * (K @ K)[None]
-
-
 def symmetry_transformations(
     info: ModelInfo | None, max_sym_disc_step: float = MAX_SYM_DISC_STEP
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -169,7 +161,7 @@ def symmetry_transformations(
     n = int(np.ceil(np.pi / max_sym_disc_step))
     angles = np.arange(n) * (2.0 * np.pi / n)
     for sym in info.symmetries_continuous:
-        R = _axis_angle_matrix(np.asarray(sym["axis"], dtype=float), angles)
+        R = quat_to_matrix(quat_from_axis_angle(np.asarray(sym["axis"], dtype=float), angles))
         o = np.asarray(sym["offset"], dtype=float)
         Rc.append(R)
         tc.append(o[None] - R @ o)

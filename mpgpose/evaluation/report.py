@@ -43,12 +43,12 @@ from ..io.dataset import RESULTS_CSV, STATUS_JSON, SUMMARY_JSON, list_scenes, ob
 from ..io.mixture_files import load_mixture
 from ..mpg.modes import main_mode
 from ..mpg.scoring import COVERAGE_LEVELS, NOMINAL_LEVELS, calibration_curve, hdr_coverage, nll
+from ..units import MM
 from . import metrics as M
 from .baselines import kabsch_icp, load_matches, pnp_ransac, sample_surface
 
 FORMAT = "mpgpose.evaluation/1"
 METHODS = ("mpgpose", "pnp", "kabsch_icp")
-MM = 1000.0
 
 #: Pose-error columns of a row, summarized as mean/median over the estimated instances.
 ERROR_COLUMNS = [

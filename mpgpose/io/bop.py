@@ -32,11 +32,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..units import MM
 from .atomic import write_text_atomic
 from .images import check_image_file
 from .jsonfile import read_json
-
-MM = 1000.0
 
 
 # ---------------------------------------------------------------------- JSON helpers

@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-
-MM = 1000.0
+from ..units import MM
 
 
 @dataclass

@@ -23,10 +23,10 @@ import numpy as np
 
 from ..errors import InputError, MpgposeError
 from ..io.atomic import write_bytes_atomic, write_text_atomic
+from ..units import MM
 from .frames import LoadedFrame, SceneFrames, load_single_frame
 from .regions import read_detections
 
-MM = 1000.0
 DONE_JSON = "done.json"
 """Written last into a frame folder: the frame is finished."""
 # spawn keys of the per-frame seed: estimator, samples, plots

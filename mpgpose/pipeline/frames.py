@@ -45,6 +45,7 @@ from ..io.bop import (
 from ..io.camera_file import read_camera_mapping
 from ..io.images import check_image_file
 from ..perception.stereo import StereoCalibration, StereoConfig
+from ..units import MM
 from .config import FRAME_KEYS
 from .regions import Detection, regions_from_detections, regions_from_gt_info
 from .schema import (
@@ -58,7 +59,6 @@ from .schema import (
 )
 from .types import Frame
 
-MM = 1000.0
 SOURCES = ("auto", "rgbd", "stereo")
 RAW_STEREO_KEYS = ("K1", "K2", "R", "T")
 FOCAL_KEYS = ("fx", "fy", "cx", "cy")
