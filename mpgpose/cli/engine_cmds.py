@@ -16,7 +16,6 @@ import numpy as np
 import typer
 
 from ..errors import InputError
-from ..geometry import from_chart
 from ..io.mixture_files import (
     load_mixture,
     load_poses,
@@ -27,6 +26,8 @@ from ..io.mixture_files import (
 )
 from ..mpg.composition import DEFAULT_SPLIT_TOLERANCE
 from ..mpg.mixture import MPG
+from ..mpg.modes import mean_poses
+from ..units import MM
 from ._app import app
 from .options import MixtureFormat, OutAlias, enum_value, out_option, resolve_out
 
@@ -369,8 +370,7 @@ def _mode_pose(m: MPG) -> tuple[np.ndarray, np.ndarray, float] | None:
     """The component centre of highest mixture density: ``(q, t, log density)``."""
     if len(m) == 0:
         return None
-    q = from_chart(m.tangent, m.mean[:, :3])
-    t = m.mean[:, 3:]
+    q, t = mean_poses(m)
     ld = m.log_pdf(q, t)
     k = int(np.argmax(ld))
     qk = q[k] if q[k, 0] >= 0 else -q[k]
@@ -412,9 +412,8 @@ def info(
     lam_r = np.linalg.eigvalsh(m.cov[:, :3, :3])[:, -1]
     lam_t = np.linalg.eigvalsh(m.cov[:, 3:, 3:])[:, -1]
     rot_deg = np.degrees(2.0 * np.arctan(np.sqrt(np.maximum(lam_r, 0.0))))
-    trans_mm = 1000.0 * np.sqrt(np.maximum(lam_t, 0.0))
-    centres = from_chart(m.tangent, m.mean[:, :3])
-    centres = np.where(centres[:, :1] < 0, -centres, centres)
+    trans_mm = MM * np.sqrt(np.maximum(lam_t, 0.0))
+    centres = mean_poses(m)[0]
     typer.echo(
         f"{'k':>4} {'weight':>10}  {'centre qw,qx,qy,qz,tx,ty,tz (m)':<62} {'rot sd*':>8} "
         f"{'trans sd':>9}"
