@@ -221,46 +221,60 @@ def add_flags_axes(
         ax = fig.add_subplot(*args, projection="3d")
         centre, half, length = view_box(sets, flag_length, mesh)
         lo, hi = centre - half, centre + half
-        handles = []
-        for i, s in enumerate(sets):
-            inside = np.all((s.t_cam >= lo) & (s.t_cam <= hi), axis=1)
-            draw_flags_3d(
-                ax,
-                s.q_cam[inside],
-                s.t_cam[inside],
-                length=length,
-                pole=pole_color(s.kind),
-                pennant=pennant_color(i),
-                alpha=sample_alpha(len(s)),
-            )
-            if mesh is not None and s.mode_q is not None:
-                draw_mesh_3d(ax, mesh, s.mode_q, s.mode_t)
-            text = s.label or f"input {i + 1}"
-            n_out = int(np.sum(~inside))
-            if n_out:
-                text += f" ({n_out} of {len(s)} outside view)"
-            handles.append(Patch(facecolor=pennant_color(i), label=text))
-        kinds = sorted({s.kind for s in sets})
-        if len(kinds) > 1:
-            handles += [
-                Line2D([], [], color=pole_color(k), lw=1.5, label=f"{k}-pose samples")
-                for k in kinds
-            ]
-        dlo, dhi = np.sort(np.stack([_display(lo), _display(hi)]), axis=0)
-        ax.set_xlim(dlo[0], dhi[0])
-        ax.set_ylim(dlo[1], dhi[1])
-        ax.set_zlim(dlo[2], dhi[2])
-        ax.set_box_aspect((1.0, 1.0, 1.0))
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("z, depth (m)")
-        ax.set_zlabel("−y, up (m)")
-        ax.view_init(elev=elev, azim=azim)
+        handles = _draw_sets(ax, sets, lo, hi, length, mesh)
+        _set_view(ax, lo, hi, elev, azim)
         if title:
             ax.set_title(title)
         if legend and handles:
             ax.legend(handles=handles, loc="upper left", frameon=True)
         ax.mpgpose_view = (centre, half, length)
     return ax
+
+
+def _draw_sets(ax, sets: Sequence[PoseSet], lo: np.ndarray, hi: np.ndarray, length: float,
+               mesh: TexturedMesh | None) -> list:  # fmt: skip
+    """Draw each set's flags inside the view box ``[lo, hi]`` (camera frame, m) and ``mesh`` at
+    its mode pose; returns the legend handles (pennant colour per set, pole colour per kind
+    when both kinds appear)."""
+    handles = []
+    for i, s in enumerate(sets):
+        inside = np.all((s.t_cam >= lo) & (s.t_cam <= hi), axis=1)
+        draw_flags_3d(
+            ax,
+            s.q_cam[inside],
+            s.t_cam[inside],
+            length=length,
+            pole=pole_color(s.kind),
+            pennant=pennant_color(i),
+            alpha=sample_alpha(len(s)),
+        )
+        if mesh is not None and s.mode_q is not None:
+            draw_mesh_3d(ax, mesh, s.mode_q, s.mode_t)
+        text = s.label or f"input {i + 1}"
+        n_out = int(np.sum(~inside))
+        if n_out:
+            text += f" ({n_out} of {len(s)} outside view)"
+        handles.append(Patch(facecolor=pennant_color(i), label=text))
+    kinds = sorted({s.kind for s in sets})
+    if len(kinds) > 1:
+        handles += [
+            Line2D([], [], color=pole_color(k), lw=1.5, label=f"{k}-pose samples") for k in kinds
+        ]
+    return handles
+
+
+def _set_view(ax, lo: np.ndarray, hi: np.ndarray, elev: float, azim: float) -> None:
+    """Axis limits of the camera-frame box ``[lo, hi]`` in display axes (x, depth, up), equal
+    aspect, labels and the viewing angles (degrees)."""
+    dlo, dhi = np.sort(np.stack([_display(lo), _display(hi)]), axis=0)
+    ax.set_xlim(dlo[0], dhi[0])
+    ax.set_ylim(dlo[1], dhi[1])
+    ax.set_zlim(dlo[2], dhi[2])
+    ax.set_box_aspect((1.0, 1.0, 1.0))
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("z, depth (m)")
+    ax.set_zlabel("−y, up (m)")
+    ax.view_init(elev=elev, azim=azim)
 
 
 def data_to_pixels(ax, p_cam: np.ndarray) -> np.ndarray:

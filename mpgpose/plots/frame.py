@@ -26,7 +26,7 @@ from ..objects.mesh import TexturedMesh, read_image
 from .figure import new_figure, rc_context, save_figure
 from .flags import add_flags_axes
 from .overlay import draw_overlay
-from .posesets import from_mixture
+from .posesets import PoseSet, from_mixture
 
 _PANEL_PX = 520
 _MAX_FEATURES_LEGEND = 8
@@ -109,7 +109,17 @@ def plot_frame_posteriors(
     if isinstance(image, (str, Path)):
         image = read_image(image)
     with_overlay = K is not None and image is not None
-    n_obj = int(n_samples)
+    feat_sets, obj_set = _pose_sets(object_mixture, feats, feature_labels, int(n_samples), rng)
+    n_panels = 3 if with_overlay else 2
+    fig = new_figure(_PANEL_PX * n_panels, _PANEL_PX)
+    _draw_panels(fig, feat_sets, obj_set, n_panels, mesh, image if with_overlay else None, K, title)
+    return save_figure(fig, out_path)
+
+
+def _pose_sets(object_mixture: MPG, feats: list, feature_labels, n_obj: int,
+               rng: np.random.Generator) -> tuple[list, PoseSet]:  # fmt: skip
+    """Samples of each feature posterior (``max(20, n_obj / n_features)`` each, labelled) and
+    ``n_obj`` of the fused object posterior, as pose sets."""
     n_feat = max(20, n_obj // max(len(feats), 1))
     feat_sets = [
         from_mixture(
@@ -122,8 +132,14 @@ def plot_frame_posteriors(
         for i, f in enumerate(feats)
     ]
     obj_set = from_mixture(object_mixture, n_obj, rng, label="object posterior", kind="object")
-    n_panels = 3 if with_overlay else 2
-    fig = new_figure(_PANEL_PX * n_panels, _PANEL_PX)
+    return feat_sets, obj_set
+
+
+def _draw_panels(fig, feat_sets: list, obj_set: PoseSet, n_panels: int, mesh, image, K,
+                 title: str | None) -> None:  # fmt: skip
+    """The figure's panels: feature posteriors, the fused posterior with ``mesh`` at its mode,
+    and (when ``image`` is given, with intrinsics ``K``) the fused samples on the frame; the
+    figure ``title`` above them."""
     with rc_context():
         if feat_sets:
             add_flags_axes(
@@ -144,11 +160,10 @@ def plot_frame_posteriors(
             mesh=mesh,
             title="object posterior (fused)",
         )
-        if with_overlay:
+        if image is not None:
             ax = fig.add_subplot(1, n_panels, 3)
             draw_overlay(ax, image, K, [obj_set], mesh=mesh)
             ax.set_title("on the frame")
         if title:
             fig.suptitle(title)
         fig.subplots_adjust(left=0.01, right=0.99, bottom=0.03, top=0.9, wspace=0.08)
-    return save_figure(fig, out_path)
