@@ -636,6 +636,31 @@ def _remez(
     return best[0], best[1], best[2], max_iter, False
 
 
+def _best_remez(starts, n: int, max_iter: int, tol: float) -> tuple:
+    """Remez runs from the starts in turn (each first polished by least-p-th fits, p = 2 ... 256),
+    until one converges; returns ``(best, starts tried, least-p-th evaluations)`` with ``best =
+    (a, b, E, iterations, converged, sup error)`` preferring converged runs, then the smaller sup
+    error (``None`` when every start diverged)."""
+    best: tuple | None = None
+    tried = 0
+    nfev_total = 0
+    for x in starts:
+        tried += 1
+        for p in (2, 4, 8, 16, 32, 64, 128, 256):
+            x, nfev = _least_pth(x, p, max_nfev=2000)
+            nfev_total += nfev
+        a0, b0 = np.exp(x[:n]), np.exp(x[n:])
+        if not (np.all(np.isfinite(a0)) and np.all(np.isfinite(b0))):
+            continue
+        a, b, E, its, ok = _remez(a0, b0, max_iter=max_iter, tol=tol)
+        sup, _ = sup_error(a, b)
+        if best is None or (ok and not best[4]) or (ok == best[4] and sup < best[5]):
+            best = (a, b, E, its, ok, sup)
+        if ok:
+            break
+    return best, tried, nfev_total
+
+
 def fit_minimax(
     n_terms: int,
     *,
@@ -686,23 +711,7 @@ def fit_minimax(
     n = int(n_terms)
     rng = np.random.default_rng(0) if rng is None else rng
     starts = _starts(n, rng, n_random=max(0, max_starts - 3))[:max_starts]
-    best: tuple | None = None
-    tried = 0
-    nfev_total = 0
-    for x in starts:
-        tried += 1
-        for p in (2, 4, 8, 16, 32, 64, 128, 256):
-            x, nfev = _least_pth(x, p, max_nfev=2000)
-            nfev_total += nfev
-        a0, b0 = np.exp(x[:n]), np.exp(x[n:])
-        if not (np.all(np.isfinite(a0)) and np.all(np.isfinite(b0))):
-            continue
-        a, b, E, its, ok = _remez(a0, b0, max_iter=max_iter, tol=tol)
-        sup, _ = sup_error(a, b)
-        if best is None or (ok and not best[4]) or (ok == best[4] and sup < best[5]):
-            best = (a, b, E, its, ok, sup)
-        if ok:
-            break
+    best, tried, nfev_total = _best_remez(starts, n, max_iter, tol)
     if best is None:  # every start diverged: not expected, but report it rather than crash
         raise InputError(f"minimax fit with {n} terms failed from every start", field="n_terms")
     a, b, E, its, ok, _ = best
