@@ -252,7 +252,7 @@ def _compose_kl(rot_deg, lever_m, seed, n=20_000):
     [
         (4, 0.5, 0.02),
         (5, 0.5, 0.02),
-        (10, 0.5, 0.02),
+        pytest.param(10, 0.5, 0.02, marks=pytest.mark.slow),  # 60 s; 10 deg / 1 m below covers it
         (10, 1.0, 0.02),  # measured 0.005-0.007 (grid to 3 sd, 25 pieces per axis)
     ],
 )
