@@ -15,7 +15,7 @@ estimate is biased low by about ``var/(2 M)``; callers state ``M`` and can doubl
 from __future__ import annotations
 
 import numpy as np
-from engine_reference import ref_pg_logpdf, rot, wxyz
+from engine_reference import pg_cov, ref_pg_logpdf, ref_sample_pg, rot, wxyz
 from scipy.spatial.transform import Rotation
 
 
@@ -96,3 +96,25 @@ def ref_composed_logpdf(qc, tc, qy0, ty0, X, Y, M: int, rng: np.random.Generator
     lw = lj - log_q
     top = lw.max(axis=1)
     return top + np.log(np.mean(np.exp(lw - top[:, None]), axis=1))
+
+
+def lever_kl(rot_deg: float, lever_m: float, n: int, seed: int):
+    """KL(exact ‖ X ∘ (q_Y, t_Y)) with Y exact, X a PG of ``rot_deg`` rotation sd and 1 cm
+    translation sd, the lever along (0.6, 0, 0.8) (m): ``(kl, its standard error, the composed
+    MPG)``. The composed sample's exact log density is the reference log density of the X sample
+    it came from (invariant measure, unit Jacobian), so no importance sampling is needed."""
+    import mpgpose as mp
+    from mpgpose.geometry import compose_qt
+
+    rng = np.random.default_rng(seed)
+    pX, mX, SX = (
+        wxyz(rot(rng.standard_normal(4))),
+        np.r_[0, 0, 0, 0.1, 0.2, 0.8],
+        pg_cov(rot_deg, 0.01),
+    )
+    qY, tY = wxyz(rot(rng.standard_normal(4))), lever_m * np.array([0.6, 0.0, 0.8])
+    C = mp.compose(mp.PG(pX, mX, SX), (qY, tY))
+    qx, tx = ref_sample_pg(pX, mX, SX, n, rng)
+    qc, tc = compose_qt(qx, tx, qY, tY)
+    d = ref_pg_logpdf(qx, tx, pX, mX, SX) - C.log_pdf(qc, tc)
+    return d.mean(), d.std() / np.sqrt(n), C

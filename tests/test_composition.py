@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from composition_reference import lever_kl
 from engine_reference import pg_cov, ref_pg_logpdf, ref_sample_pg, rot, wxyz
 
 import mpgpose as mp
@@ -34,28 +35,12 @@ def test_narrow_composition_kl():
     assert len(C) == 1  # narrow: no splitting needed
 
 
-def _kl_lever(rot_deg, lever_m, n, seed):
-    """KL(exact ‖ X ∘ (q_Y, t_Y)) for 1 cm translation sd, the lever along (0.6, 0, 0.8)."""
-    rng = np.random.default_rng(seed)
-    pX, mX, SX = (
-        wxyz(rot(rng.standard_normal(4))),
-        np.r_[0, 0, 0, 0.1, 0.2, 0.8],
-        pg_cov(rot_deg, 0.01),
-    )
-    qY, tY = wxyz(rot(rng.standard_normal(4))), lever_m * np.array([0.6, 0.0, 0.8])
-    C = mp.compose(mp.PG(pX, mX, SX), (qY, tY))
-    qx, tx = ref_sample_pg(pX, mX, SX, n, rng)
-    qc, tc = compose_qt(qx, tx, qY, tY)
-    d = ref_pg_logpdf(qx, tx, pX, mX, SX) - C.log_pdf(qc, tc)
-    return d.mean(), d.std() / np.sqrt(n), C
-
-
 @pytest.mark.slow  # 15,625 pieces: log_pdf of 5000 samples takes 10-40 s on a loaded machine
 def test_lever_arm_of_one_metre_at_ten_degrees():
     """Issue 12 item 3: KL ≤ 0.02 up to 1 m at 10° (measured 0.005-0.007 over three geometries
     with 20,000 samples; 0.023-0.032 when the piece grid reached 2.5 sd), weight kept to 1e-12.
     5000 samples: SE ≈ 0.0025."""
-    kl, se, C = _kl_lever(10, 1.0, 5000, 61)
+    kl, se, C = lever_kl(10, 1.0, 5000, 61)
     assert se < 0.005 and kl <= 0.02
     assert abs(np.exp(C.log_weight).sum() - 1.0) <= 1e-12
 
@@ -64,7 +49,7 @@ def test_lever_arm_of_one_metre_at_ten_degrees():
 @pytest.mark.parametrize("seed", [62, 63])
 @pytest.mark.parametrize("rot_deg, lever_m", [(10, 1.0), (10, 0.5), (7, 1.0)])
 def test_lever_arms_over_geometries(rot_deg, lever_m, seed):
-    kl, se, C = _kl_lever(rot_deg, lever_m, 20_000, seed)
+    kl, se, C = lever_kl(rot_deg, lever_m, 20_000, seed)
     assert se < 0.005 and kl <= 0.02
     assert abs(np.exp(C.log_weight).sum() - 1.0) <= 1e-12
 

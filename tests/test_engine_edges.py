@@ -6,6 +6,7 @@ rejection sampling): never from the code under test.
 
 import numpy as np
 import pytest
+from composition_reference import lever_kl
 from engine_reference import pg_cov, ref_pg_logpdf, ref_sample_pg
 
 import mpgpose as mp
@@ -226,27 +227,6 @@ def test_inverse_twice_gives_back_a_half_uniform_mixture():
 
 
 # -------------------------------------------------------------- 3. composition with a lever arm
-def _compose_kl(rot_deg, lever_m, seed, n=20_000):
-    """KL(exact || X ∘ (q_Y, t_Y)) with Y exact: the composed sample's exact log density is the
-    reference log density of the X sample it came from (invariant measure, unit Jacobian)."""
-    from engine_reference import rot, wxyz
-
-    from mpgpose.geometry import compose_qt
-
-    rng = np.random.default_rng(seed)
-    pX, mX, SX = (
-        wxyz(rot(rng.standard_normal(4))),
-        np.r_[0, 0, 0, 0.1, 0.2, 0.8],
-        pg_cov(rot_deg, 0.01),
-    )
-    qY, tY = wxyz(rot(rng.standard_normal(4))), lever_m * np.array([0.6, 0.0, 0.8])
-    C = mp.compose(mp.PG(pX, mX, SX), (qY, tY))
-    qx, tx = ref_sample_pg(pX, mX, SX, n, rng)
-    qc, tc = compose_qt(qx, tx, qY, tY)
-    d = ref_pg_logpdf(qx, tx, pX, mX, SX) - C.log_pdf(qc, tc)
-    return d.mean(), d.std() / np.sqrt(n), C
-
-
 @pytest.mark.parametrize(
     "rot_deg, lever_m, max_kl",
     [
@@ -257,7 +237,7 @@ def _compose_kl(rot_deg, lever_m, seed, n=20_000):
     ],
 )
 def test_composition_with_a_lever_arm(rot_deg, lever_m, max_kl):
-    kl, se, C = _compose_kl(rot_deg, lever_m, 61)
+    kl, se, C = lever_kl(rot_deg, lever_m, 20_000, 61)
     assert se < 0.005 and kl <= max_kl
     assert abs(np.exp(C.log_weight).sum() - 1.0) <= 1e-12
 
