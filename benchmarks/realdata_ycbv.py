@@ -23,6 +23,9 @@ renders give SIFT nothing):
 - ``sift_op_otherframe``: each frame estimated with SIFT taught (``--min-obs 1``) from the
   *other* frame of its video only (1 <-> 20): what texture known from another view gives, as a
   textured mesh would; optimistic (the two frames are 0.6 s apart), not a result.
+- ``op_calibrated``: ``op`` with ``mpgpose calibrate``'s overlay
+  (``configs/calibrated/kinect_rgbd.yaml``, fitted on these frames): in-sample, not a result; the
+  leave-one-scene-out coverage is in docs/calibrate.md.
 
 For each dataset and variant: ``mpgpose estimate SCENE --model MODELS --gt-boxes --config C``,
 ``mpgpose evaluate OUT --dataset SCENE --models MODELS --seed 0 --min-visib 0``, and a
@@ -56,6 +59,16 @@ NAMES = {
     "lmo": {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox", 11: "glue",
             12: "holepuncher"},
 }  # fmt: skip
+CALIBRATED = ROOT / "configs" / "calibrated" / "kinect_rgbd.yaml"
+
+
+def overlay_body(path: Path) -> str:
+    """A configuration file's settings without its comment lines (the header of a calibrated
+    overlay is long; the variant's title shows the settings)."""
+    lines = path.read_text().splitlines(keepends=True)
+    return "".join(ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#"))
+
+
 #: name -> (estimate overlay, which real frames SIFT is taught from: none | other | all,
 #: shape features stored with the taught model)
 VARIANTS = {
@@ -64,6 +77,9 @@ VARIANTS = {
     "sift_op": ("features: [sift, oriented_points]\n", "other", True),
     "sift_op_insample": ("features: [sift, oriented_points]\n", "all", True),
     "sift_op_otherframe": ("features: [sift, oriented_points]\n", "otherframe", True),
+    # mpgpose calibrate's overlay, fitted on these same frames: in-sample (its
+    # leave-one-scene-out figures are in docs/calibrate.md)
+    "op_calibrated": (overlay_body(CALIBRATED), "none", True),
 }
 TEACH_ARGS = ("--views", 0, "--no-edges", "--no-progress")
 
