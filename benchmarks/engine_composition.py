@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from composition_reference import ref_composed_logpdf  # noqa: E402
-from engine_reference import pg_cov, ref_pg_logpdf, ref_sample_pg, rot, wxyz  # noqa: E402
+from composition_reference import lever_kl, ref_composed_logpdf  # noqa: E402
+from engine_reference import pg_cov, ref_sample_pg, rot, wxyz  # noqa: E402
 
 import mpgpose as mp  # noqa: E402
 from mpgpose.geometry import compose_qt  # noqa: E402
@@ -96,19 +96,9 @@ def lever_rows(rng, n=20_000):
         (10, 0.5, 62),
         (5, 0.5, 61),
     ):
-        r = np.random.default_rng(seed)
-        pX, mX, SX = (
-            wxyz(rot(r.standard_normal(4))),
-            np.r_[0, 0, 0, 0.1, 0.2, 0.8],
-            pg_cov(deg, 0.01),
-        )
-        qY, tY = wxyz(rot(r.standard_normal(4))), lever * np.array([0.6, 0.0, 0.8])
-        C = mp.compose(mp.PG(pX, mX, SX), (qY, tY))
-        qx, tx = ref_sample_pg(pX, mX, SX, n, r)
-        qc, tc = compose_qt(qx, tx, qY, tY)
-        d = ref_pg_logpdf(qx, tx, pX, mX, SX) - C.log_pdf(qc, tc)
+        kl_mean, kl_se, C = lever_kl(deg, lever, n, seed)
         w = abs(np.exp(C.log_weight).sum() - 1.0)
-        kl = f"{d.mean():.4f} ± {d.std() / np.sqrt(n):.4f}"
+        kl = f"{kl_mean:.4f} ± {kl_se:.4f}"
         rows.append((f"KL, {deg} deg, lever {lever} m (seed {seed})",
                      f"{kl} ({len(C)} pieces, |w-1| {w:.0e})", "", "<= 0.02"))  # fmt: skip
     return rows
