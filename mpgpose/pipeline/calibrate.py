@@ -50,7 +50,6 @@ from ..mpg.normalization import log_normalizer
 from ..mpg.scoring import hdr_coverage
 from . import estimator as est
 from .config import EstimateConfig
-from .feature_set import combine
 from .schema import specs
 
 #: Nominal levels of the reported coverage.
@@ -207,25 +206,12 @@ class Grid:
 
 
 # ---------------------------------------------------------------------- posteriors
-def object_features(frame, model, cfg: EstimateConfig, shared: dict) -> tuple:
-    """Steps 1-2 of :func:`~mpgpose.pipeline.estimator.estimate_object` before the depth
-    reweighting: ``(mixtures, labels, sources that gave features, DepthCheck or None)``."""
-    region = frame.regions.get(model.obj_id)
-    parts = {n: est.FEATURE_SOURCES[n].features(frame, model, cfg, shared[n], region)
-             for n in cfg.features}  # fmt: skip
-    fs = combine(list(parts.values()))
-    check = est.DepthCheck(frame, model, cfg) if cfg.depth_check and len(fs) else None
-    return fs.mixtures, fs.labels, [n for n, p in parts.items() if len(p)], check
-
-
 def reasoned(mixtures: list, labels: list, check, cfg: EstimateConfig) -> MPG:
     """Steps 2-4 of ``estimate_object`` on cached feature mixtures: the posterior without the
     shared error (the uniform when there are no features)."""
     if not mixtures:
         return MPG.uniform(cfg.uniform_box())
-    if check is not None:
-        mixtures = est.depth_checked(mixtures, check, cfg.depth_check_n_eff,
-                                     cfg.depth_check_support)  # fmt: skip
+    mixtures = est.apply_depth_check(mixtures, check, cfg)
     post, _, _ = est.verified_reasoning(mixtures, labels, check, cfg)
     return post
 
@@ -265,7 +251,8 @@ def collect(
             cfg_f = grid.config(base, pts[0])
             shared = est.prepare_frame(frame, cfg_f)
             for oid in sorted({i.obj_id for i in insts}):
-                mix, labels, sources, check = object_features(frame, models[oid], cfg_f, shared)
+                fs, sources, check = est.object_features(frame, models[oid], cfg_f, shared)
+                mix, labels = fs.mixtures, fs.labels
                 for p in pts:
                     post = reasoned(mix, labels, check, grid.config(base, p))
                     for i in insts:

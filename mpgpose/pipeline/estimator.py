@@ -278,6 +278,29 @@ def prepare_frame(frame: Frame, cfg: EstimateConfig) -> dict:
     return {n: src.prepare(frame, cfg) for n, src in _sources(cfg).items()}
 
 
+def object_features(
+    frame: Frame, model, cfg: EstimateConfig, shared: dict
+) -> tuple[FeatureSet, list[str], DepthCheck | None]:
+    """Every configured source's features of one object (before the depth reweighting):
+    the combined feature set, the names of the sources that gave features, and the object's
+    :class:`DepthCheck` (``None`` when the check is off or there are no features)."""
+    region = frame.regions.get(model.obj_id)
+    parts = {
+        n: src.features(frame, model, cfg, shared[n], region) for n, src in _sources(cfg).items()
+    }
+    fs: FeatureSet = combine(list(parts.values()))
+    check = DepthCheck(frame, model, cfg) if cfg.depth_check and len(fs) else None
+    return fs, [n for n, p in parts.items() if len(p)], check
+
+
+def apply_depth_check(mixtures: list[MPG], check: DepthCheck | None, cfg: EstimateConfig) -> list:
+    """The feature mixtures reweighted by ``check`` (:func:`depth_checked` with the config's
+    ``depth_check.n_eff`` and ``support``); unchanged when ``check`` is ``None``."""
+    if check is None:
+        return mixtures
+    return depth_checked(mixtures, check, cfg.depth_check_n_eff, cfg.depth_check_support)
+
+
 def estimate_object(
     frame: Frame, model, cfg: EstimateConfig, shared: dict | None = None,
     charge_shared: bool = True,
@@ -289,16 +312,9 @@ def estimate_object(
     """
     t0 = time.perf_counter()
     shared = prepare_frame(frame, cfg) if shared is None else shared
-    region = frame.regions.get(model.obj_id)
-    parts = {
-        n: src.features(frame, model, cfg, shared[n], region) for n, src in _sources(cfg).items()
-    }
-    fs: FeatureSet = combine(list(parts.values()))
+    fs, sources, check = object_features(frame, model, cfg, shared)
     fs.matches["K"] = frame.K
-    check = DepthCheck(frame, model, cfg) if cfg.depth_check and len(fs) else None
-    if check is not None:
-        fs.mixtures = depth_checked(fs.mixtures, check, cfg.depth_check_n_eff,
-                                    cfg.depth_check_support)  # fmt: skip
+    fs.mixtures = apply_depth_check(fs.mixtures, check, cfg)
     t1 = time.perf_counter()
     # the frame's shared work (e.g. SIFT detection) is charged to the first object only
     shared_s = sum(getattr(s, "seconds", 0.0) for s in shared.values()) if charge_shared else 0.0
@@ -306,7 +322,7 @@ def estimate_object(
     box = cfg.uniform_box()
     if len(fs):
         post, trace, rejected = verified_reasoning(fs.mixtures, fs.labels, check, cfg)
-        post = add_shared_error(post, *shared_error(cfg, [n for n, p in parts.items() if len(p)]))
+        post = add_shared_error(post, *shared_error(cfg, sources))
     else:
         post, trace, rejected = MPG.uniform(box), [], []
     reasoning_s = time.perf_counter() - t1
