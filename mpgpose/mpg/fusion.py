@@ -16,7 +16,9 @@ points may be any distance apart, 180° included):
    chart changes weighted by the residuals (Gauss–Newton drops it: 0.04 nats at 40° with Gibbs
    σ 0.3, 0.44 at 120°; with it 0.008 and 0.033, see docs/reasoning.md).
    Pairs more than 90° apart are also started the long way round: near 180° the product has
-   two modes, one on each arc; the second is kept where it is a different mode.
+   two modes, one on each arc; the second is kept where it is a different mode (not searched
+   where a bound from the angle alone puts the pair's whole product ``gate`` nats below the
+   heaviest part: the pipeline's wrong matches, see :func:`_mass_bound`).
 6. Re-center the result on its mode; the uniform component multiplies like any proper density:
    ``u_A · pg_j`` is ``pg_j`` restricted to A's box, mass ``w0 w_j P_j(t ∈ box) / (π² V_A)``,
    written as pieces cut at the box faces where the box cuts the component
@@ -228,8 +230,9 @@ def _gauss_newton(r, pre, iterations, log_prior, gate):
 
     From the second round on, the Laplace step is evaluated at the same linearization (see
     ``_GN_DECREMENT``). Returns the kept pairs' indices and :func:`_sides` arrays, the last
-    chart point, the Gauss–Newton product there ``(m, P, log_mass)`` and the Laplace step
-    there (``None`` when not evaluated or Gauss–Newton has not converged).
+    chart point, the Gauss–Newton product there ``(m, P, log_mass)`` (``None`` where the
+    Laplace step there has converged for every pair) and the Laplace step there (``None``
+    when not evaluated or Gauss–Newton has not converged).
     """
     m, P, lm, dec = _gn_product(r, pre)
     ok = _finite(m, P, lm)
@@ -239,16 +242,27 @@ def _gauss_newton(r, pre, iterations, log_prior, gate):
     idx = np.nonzero(ok)[0]
     if idx.size < len(ok):
         r, m, P, lm, dec, pre = r[idx], m[idx], P[idx], lm[idx], dec[idx], _subset(pre, idx)
-    moved = False
-    for _ in range(max(1, iterations) - 1):
+    moved, lap = False, None
+    for k in range(max(1, iterations) - 1):
         if idx.size == 0 or not np.any(dec > _GN_DECREMENT):
             break  # converged: the chart is at the mode; another round changes nothing
         # Move the chart to the posterior mean and linearize both sides there again.
         r = from_chart_fast(r, m[:, 3:])
+        lap = None
+        if k == 0:
+            # The Laplace step here first (the pipeline's fusions converge in this round):
+            # its decrement, like Gauss–Newton's, measures the gradient, which vanishes at
+            # the mode for both; where it is below _GN_DECREMENT for every pair, this is the
+            # converged point, and the Gauss–Newton product (only a fallback for pairs whose
+            # Laplace step fails) is not needed.
+            lap = _quadratic_at(r, pre, gn=False, exact=True)
+            if np.all(lap[3] <= _GN_DECREMENT) and _finite(*lap[:3]).all():
+                return idx, pre, r, None, lap
         m, P, lm, dec = _gn_product(r, pre)
         moved = True
-    lap = None
-    if moved and idx.size and not np.any(dec > _GN_DECREMENT):
+    if not (moved and idx.size and not np.any(dec > _GN_DECREMENT)):
+        lap = None
+    elif lap is None:
         # converged at r (0.001 sd from the mean): the Newton steps to the Laplace mode start
         # here instead of one more move away
         lap = _quadratic_at(r, pre, gn=False, exact=True)
@@ -266,10 +280,9 @@ def _laplace(r, gn, lap, pre):
     against the truth) the quadratic extrapolation ½ gᵀH⁻¹g can add thousands of nats to a
     pair that has none: the Gauss–Newton result is kept there.
     """
-    m, P, lm = gn
     rl = r
     if lap is None:
-        rl = from_chart_fast(r, m[:, 3:])
+        rl = from_chart_fast(r, gn[0][:, 3:])
         lap = _quadratic_at(rl, pre, gn=False, exact=True)
     ml, Pl, lml, dec = lap
     for _ in range(LAPLACE_NEWTON_STEPS - 1):
@@ -281,13 +294,20 @@ def _laplace(r, gn, lap, pre):
     use = _finite(ml, Pl, lml) & (dec <= LAPLACE_MAX_DECREMENT)
     if use.all():
         return rl, ml, Pl, lml
-    r, m, P, lm = r.copy(), m.copy(), P.copy(), lm.copy()
+    r, m, P, lm = r.copy(), gn[0].copy(), gn[1].copy(), gn[2].copy()
     r[use], m[use], P[use], lm[use] = rl[use], ml[use], Pl[use], lml[use]
     return r, m, P, lm
 
 
-def _fuse_pairs(tA, mA, SA, tB, mB, SB, iterations, log_prior, gate, start):
-    """:func:`fuse_pairs` without its error state (the caller sets all="ignore")."""
+def _fuse_pairs(tA, mA, SA, tB, mB, SB, iterations, log_prior, gate, start, pre=None,
+                z_rows=None):  # fmt: skip
+    """:func:`fuse_pairs` without its error state (the caller sets all="ignore").
+
+    ``pre``: :func:`_sides` of these pairs, if already computed. ``z_rows``: ``(mean_r (n,3),
+    cov_rr (n,3,3))`` of other components whose ``log Z`` is wanted too: they join the
+    posterior's in one :func:`log_normalizer` call (on 1-pair batches each call costs as much
+    as a Gauss–Newton round) and come back as a sixth result ``(n,)``.
+    """
     n_pairs = tA.shape[0]
     tangent = (tA if start is None else start).copy()
     mean, cov = mA.copy(), SA.copy()
@@ -295,19 +315,28 @@ def _fuse_pairs(tA, mA, SA, tB, mB, SB, iterations, log_prior, gate, start):
     # Start from the data (never the identity): a given start, else between the means.
     if start is None:
         start = _start_from(*_mean_rotations(tA, mA, SA, tB, mB, SB), long_way=False)
-    pre = _sides(tA, mA, SA, tB, mB, SB)
+    pre = _sides(tA, mA, SA, tB, mB, SB) if pre is None else pre
     idx, pre, r, gn, lap = _gauss_newton(start, pre, iterations, log_prior, gate)
     if idx.size == 0:
-        return tangent, mean, cov, log_mass, log_z
+        if z_rows is None:
+            return tangent, mean, cov, log_mass, log_z
+        return tangent, mean, cov, log_mass, log_z, log_normalizer(*z_rows)
     r, m, P, lm = _laplace(r, gn, lap, pre)
-    lz = log_normalizer(m[:, 3:], P[:, 3:, 3:])
+    if z_rows is None:
+        lz = log_normalizer(m[:, 3:], P[:, 3:, 3:])
+    else:
+        lz = log_normalizer(np.concatenate([m[:, 3:], z_rows[0]]),
+                            np.concatenate([P[:, 3:, 3:], z_rows[1]]))  # fmt: skip
+        lz, z_extra = lz[: len(m)], lz[len(m) :]
     lm = lm + lz
     good = _finite(m, P, lm)
     idx, P = idx[good], P[good][:, _PERM[:, None], _PERM]  # back to [x; t]
     tangent[idx], mean[idx] = r[good], m[good][:, _PERM]
     log_mass[idx], log_z[idx] = lm[good], lz[good]
     cov[idx] = 0.5 * (P + P.swapaxes(1, 2))
-    return tangent, mean, cov, log_mass, log_z
+    if z_rows is None:
+        return tangent, mean, cov, log_mass, log_z
+    return tangent, mean, cov, log_mass, log_z, z_extra
 
 
 def fuse_pairs(
@@ -359,22 +388,60 @@ def fuse_pairs(
         return _fuse_pairs(tA, mA, SA, tB, mB, SB, iterations, log_prior, gate, start)
 
 
-def _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate):
+# Split points tried by _mass_bound: fractions of the angle between the two means.
+_BOUND_SPLITS = np.linspace(0.0, 1.0, 17)
+
+
+def _mass_bound(sides, theta, log_prior, far):
+    """Upper bound on ``log(w_A w_B ∫ pg_A pg_B)`` of the pairs ``far`` (bool, ``(P,)``), all
+    modes of the product together, from the angle ``θ`` between the mean rotations alone.
+
+    For any ``α ∈ [0, 1]`` every rotation is at least ``αθ`` from A's mean or ``(1 − α)θ``
+    from B's, so ``∫ pg_A pg_B ≤ s_A(αθ) + s_B((1 − α)θ)``, ``s(δ)`` the largest value of the
+    PG at least ``δ`` from its mean: at most ``(2π)⁻³ |Σ|^(−½) exp(−ρ² / (2 λ)) / Z``
+    (``λ`` the largest eigenvalue of ``Σ_rr``) with ``ρ`` the least chart distance
+    ``|x − μ_r|`` of such a rotation: at least ``δ/2`` (the Gibbs chart stretches rotation
+    angles by at most 2) and at least ``tan((δ − γ)/2) − |μ_r|``, ``γ = 2 atan|μ_r|`` the angle
+    between the tangent point and the mean (``tan(δ/2)`` for a re-centred PG). The least
+    bound over ``α`` (a grid) is returned, ``(n,)``; ``log_prior`` holds
+    ``log(w_A w_B / (Z_A Z_B))`` (dividing each term by both ``Z ≤ 1`` only loosens it).
+    """
+    th = theta[far][:, None] * _BOUND_SPLITS  # (n, G) angle from A's mean
+    terms = []
+    for mean, S, delta in ((sides[1][far], sides[2][far], th),
+                           (sides[4][far], sides[5][far], theta[far][:, None] - th)):  # fmt: skip
+        mu = np.sqrt((mean[:, :3] ** 2).sum(axis=1))[:, None]
+        far_p = np.clip(delta - 2.0 * np.arctan(mu), 0.0, np.pi)  # least angle from the tangent
+        rho = np.maximum(0.5 * delta, np.tan(0.5 * far_p) - mu)
+        log_det = 2.0 * np.log(la.cholesky_nan(S).diagonal(axis1=1, axis2=2)).sum(axis=1)
+        lam = np.linalg.eigvalsh(S[:, :3, :3])[:, -1:]  # far pairs are rare: one call
+        terms.append(-0.5 * log_det[:, None] - 0.5 * rho**2 / lam)
+    return log_prior[far] - 3.0 * _LOG_2PI + np.logaddexp(*terms).min(axis=1)
+
+
+def _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate, pre, best):
     """Products of pairs whose mean rotations are more than 90° apart, started the long way.
 
     Two PGs far apart can have a product with two modes (near 180°: one on each arc between
     them). The long-way start is kept only where it converged to another mode than the short
     way (Mahalanobis distance of the rotations > 3 under the short way's posterior).
-    ``geo``: :func:`_mean_rotations` of ``sides``. Returns ``(tangent, mean, cov, log_weight)``
-    of the extra products, or ``None``. Runs under the caller's ``np.errstate(all="ignore")``.
+    ``geo``: :func:`_mean_rotations` of ``sides``; ``pre``: their :func:`_sides`. Pairs whose
+    whole product is bounded (:func:`_mass_bound`) more than ``gate`` nats below ``best`` (the
+    heaviest part of the fusion so far, log weight) are not searched: like gated pairs, they
+    hold less than ``e^-gate`` of it (the pipeline's wrong matches, 10⁴ nats below). Returns
+    ``(tangent, mean, cov, log_weight)`` of the extra products, or ``None``. Runs under the
+    caller's ``np.errstate(all="ignore")``.
     """
-    far = np.nonzero((geo[2] > 0.5 * np.pi) & np.isfinite(log_mass))[0]
+    far = (geo[2] > 0.5 * np.pi) & np.isfinite(log_mass)
+    if far.any():
+        far[far] = _mass_bound(sides, geo[2], log_prior, far) >= best - gate
+    far = np.nonzero(far)[0]
     if far.size == 0:
         return None
     sub = tuple(x[far] for x in sides)
     start = _start_from(*(x[far] for x in geo), long_way=True)
     lp = None if log_prior is None else log_prior[far]
-    t2, m2, P2, lm2, _ = _fuse_pairs(*sub, iterations, lp, gate, start)
+    t2, m2, P2, lm2, _ = _fuse_pairs(*sub, iterations, lp, gate, start, _subset(pre, far))
     x = to_chart_fast(from_chart_fast(tp[far], m[far, :3]), from_chart_fast(t2, m2[:, :3]))
     d2 = np.einsum("pi,pi->p", x, (la.inv_nan(P[far, :3, :3]) @ x[..., None])[..., 0])
     new = np.isfinite(lm2) & ~(d2 <= 9.0)
@@ -384,45 +451,79 @@ def _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate):
     return t2[new], m2[new], P2[new], lw2[new]
 
 
-def _pair_parts(a: MPG, b: MPG, iterations: int, gate: float) -> list:
+def _pair_parts(a: MPG, b: MPG, iterations: int, gate: float, floor: float = -np.inf) -> list:
     """Products of every component pair (and second modes): ``[(t, m, c, lw), ...]``.
 
-    Runs under the caller's ``np.errstate(all="ignore")``."""
+    ``floor``: the largest log weight of the fusion's other parts (the uniform products),
+    which gates the search for second modes. Runs under the caller's
+    ``np.errstate(all="ignore")``."""
     KA, KB = len(a), len(b)
     if KA == 0 or KB == 0:
         return []
     if KA == 1 and KB == 1:  # the pipeline's common case: no gather
-        log_prior = a.log_weight + b.log_weight - a.log_z - b.log_z
         sides = (a.tangent, a.mean, a.cov, b.tangent, b.mean, b.cov)
     else:
+        _input_log_z(a, b)
         ia, ib = np.repeat(np.arange(KA), KB), np.tile(np.arange(KB), KA)
-        log_prior = a.log_weight[ia] + b.log_weight[ib] - a.log_z[ia] - b.log_z[ib]
         sides = (a.tangent[ia], a.mean[ia], a.cov[ia], b.tangent[ib], b.mean[ib], b.cov[ib])
     geo = _mean_rotations(*sides)
     start = _start_from(*geo, long_way=False)
-    tp, m, P, log_mass, _ = _fuse_pairs(*sides, iterations, log_prior, gate, start)
-    parts = [(tp, m, P, log_prior + log_mass)]
-    second = _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate)
+    pre = _sides(*sides)
+    if KA == 1 and KB == 1:
+        # One pair: the gate cannot drop it, so the prior is not needed before the product, and
+        # the inputs' normalizers (when not known yet) join the posterior's in one call.
+        rows = [m for m in (a, b) if "log_z" not in m._cache]
+        z_rows = None
+        if rows:
+            z_rows = (np.concatenate([m.mean[:, :3] for m in rows]),
+                      np.concatenate([m.cov[:, :3, :3] for m in rows]))  # fmt: skip
+        res = _fuse_pairs(*sides, iterations, None, gate, start, pre, z_rows)
+        tp, m, P, log_mass = res[:4]
+        for k, mix in enumerate(rows):
+            mix._cache["log_z"] = res[5][k : k + 1]
+        log_prior = a.log_weight + b.log_weight - a.log_z - b.log_z
+    else:
+        log_prior = a.log_weight[ia] + b.log_weight[ib] - a.log_z[ia] - b.log_z[ib]
+        tp, m, P, log_mass, _ = _fuse_pairs(*sides, iterations, log_prior, gate, start, pre)
+    lw = log_prior + log_mass
+    best = max(floor, float(np.max(lw)))
+    parts = [(tp, m, P, lw)]
+    second = _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate, pre, best)
     if second is not None:
         parts.append(second)
     return parts
 
 
-def _uniform_parts(a: MPG, b: MPG) -> list:
+def _input_log_z(a: MPG, b: MPG) -> None:
+    """Cache ``log Z`` of both inputs, computed in one :func:`log_normalizer` call."""
+    rows = [m for m in (a, b) if "log_z" not in m._cache and len(m)]
+    if len(rows) == 2:
+        lz = log_normalizer(np.concatenate([a.mean[:, :3], b.mean[:, :3]]),
+                            np.concatenate([a.cov[:, :3, :3], b.cov[:, :3, :3]]))  # fmt: skip
+        a._cache["log_z"], b._cache["log_z"] = lz[: len(a)], lz[len(a) :]
+
+
+def _log_volume(m: MPG) -> float:
+    """``log V`` of the uniform's box (``nan`` without a uniform component)."""
+    return float(np.log(m.box.volume)) if m.uniform_log_weight > -np.inf else np.nan
+
+
+def _uniform_parts(a: MPG, b: MPG, log_v: tuple) -> list:
     """Uniform of one side times the components of the other: the components restricted to
-    that side's box (exact mass, pieces cut at the faces; see mpgpose.mpg.truncation)."""
+    that side's box (exact mass, pieces cut at the faces; see mpgpose.mpg.truncation).
+    ``log_v``: :func:`_log_volume` of ``a`` and ``b``."""
     parts = []
-    for u_side, c_side in ((a, b), (b, a)):
+    for u_side, c_side, lv in ((a, b, log_v[0]), (b, a, log_v[1])):
         if u_side.uniform_log_weight > -np.inf and len(c_side):
-            lw_u = u_side.uniform_log_weight - LOG_PI2 - np.log(u_side.box.volume)
+            lw_u = u_side.uniform_log_weight - LOG_PI2 - lv
             parts.append(truncate_to_box(
                 c_side.tangent, c_side.mean, c_side.cov, c_side.log_weight + lw_u, u_side.box,
-                c_side.log_z,
+                c_side._cache.get("log_z"),  # computed there only if the box cuts
             ))  # fmt: skip
     return parts
 
 
-def _uniform_uniform(a: MPG, b: MPG) -> tuple[float, Box | None]:
+def _uniform_uniform(a: MPG, b: MPG, log_v: tuple) -> tuple[float, Box | None]:
     """``u_A · u_B``: log weight and box of the uniform on the boxes' intersection."""
     if a.uniform_log_weight == -np.inf or b.uniform_log_weight == -np.inf:
         return -np.inf, None
@@ -430,7 +531,7 @@ def _uniform_uniform(a: MPG, b: MPG) -> tuple[float, Box | None]:
     if not np.all(box.hi > box.lo):
         return -np.inf, None
     lu = (a.uniform_log_weight + b.uniform_log_weight + np.log(box.volume)
-          - np.log(a.box.volume) - np.log(b.box.volume) - LOG_PI2)  # fmt: skip
+          - log_v[0] - log_v[1] - LOG_PI2)  # fmt: skip
     return float(lu), box
 
 
@@ -464,9 +565,12 @@ def fuse(
     ValidationError
         If the product is zero everywhere (e.g. disjoint uniform boxes and no components).
     """
+    log_v = _log_volume(a), _log_volume(b)
+    lu, box = _uniform_uniform(a, b, log_v)
     with np.errstate(all="ignore"):
-        parts = _pair_parts(a, b, iterations, gate) + _uniform_parts(a, b)
-    lu, box = _uniform_uniform(a, b)
+        u_parts = _uniform_parts(a, b, log_v)
+        floor = max([lu] + [float(np.max(p[3])) for p in u_parts if len(p[3])])
+        parts = _pair_parts(a, b, iterations, gate, floor) + u_parts
     if parts:
         tangent, mean, cov, lw = (np.concatenate(col) for col in zip(*parts, strict=True))
         keep = np.isfinite(lw)

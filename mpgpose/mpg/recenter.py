@@ -24,10 +24,11 @@ def recenter_arrays(
     # ∂g(−μ, x)/∂x at x = μ: the numerator μ − μ − μ×μ vanishes, leaving (I − [μ]×)/(1+|μ|²)
     M = np.zeros_like(cov)
     M[:, :3, :3] = (_I3 - skew_fast(mu_r)) / (1.0 + (mu_r * mu_r).sum(axis=1))[:, None, None]
-    M[:, 3:, 3:] = np.eye(3)
-    new_cov = M @ cov @ np.swapaxes(M, 1, 2)
-    new_cov = 0.5 * (new_cov + np.swapaxes(new_cov, 1, 2))
-    new_mean = np.concatenate([np.zeros_like(mu_r), mean[:, 3:]], axis=1)
+    M[:, 3:, 3:] = _I3
+    new_cov = M @ cov @ M.swapaxes(1, 2)
+    new_cov = 0.5 * (new_cov + new_cov.swapaxes(1, 2))
+    new_mean = mean.copy()
+    new_mean[:, :3] = 0.0
     return new_tangent, new_mean, new_cov
 
 
