@@ -110,6 +110,22 @@ shape_symmetry:
   tol_frac: 0.01              # [number > 0] surface distance (x diameter) a shape symmetry may
                               # leave
 
+# ---------------------------------------------------------------- twins (pipeline/twins.py)
+# After verification, each of the posterior's heaviest components gets its shape twins: the
+# mesh's exact symmetries that models_info does not list and its near-symmetries (mean surface
+# distance within near_tol_frac x diameter; turns about an axis the shape is nearly round about,
+# every ring_step_deg, are a ring). Each family keeps its weight, split by the tempered depth
+# likelihood n_eff (support c - v) plus the SIFT features' log density at each twin: depth
+# differences within the sensor's noise do not pick a twin; texture decides where it is matched.
+twins:
+  enabled: true               # [true/false]
+  near_tol_frac: 0.012        # [number > 0] mean surface distance (x diameter) a near-twin may add
+  ring_step_deg: 30.0         # [number in (0, 180]] turn between candidate twins about an axis
+  n_eff: 10.0                 # [number >= 0] tempering of the depth term (as depth_check.n_eff)
+  max_modes: 4                # [integer >= 1] heaviest components that get twins
+  min_weight: 0.01            # [number in [0, 1]] ... only those above this x the heaviest's
+  sift: true                  # [true/false] SIFT features' density decides between twins
+
 # ---------------------------------------------------------------- verification of the mode
 # After fusion, the dominant mode is checked the same way (its pose is sharp by then). If more
 # than max_violation of the object's predicted-visible surface lies in front of the measured

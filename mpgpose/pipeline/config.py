@@ -167,6 +167,23 @@ class ShapeSymmetrySettings(Section):
 
 
 @dataclass
+class TwinSettings(Section):
+    """Twins stay twins (pipeline/twins.py): the posterior's heaviest components get their
+    shape twins (exact symmetries beyond models_info's, near-symmetries), weighted by the
+    tempered depth likelihood and the SIFT features' density."""
+
+    NAME = "twins"
+    FLAT = False
+    enabled: bool = setting(True)
+    near_tol_frac: float = setting(0.012, gt=0)
+    ring_step_deg: float = setting(30.0, gt=0, le=180)
+    n_eff: float = setting(10.0, ge=0)
+    max_modes: int = setting(4, ge=1)
+    min_weight: float = setting(0.01, ge=0, le=1)
+    sift: bool = setting(True)
+
+
+@dataclass
 class VerificationSettings(Section):
     """Verification of the fused mode against the depth; retries without its supporters."""
 
@@ -293,7 +310,7 @@ class OrientedPointSettings(Section):
 # section name -> its class, in the order configs/estimate.yaml lists them
 SECTIONS: dict[str, type] = {c.NAME: c for c in (
     ReasoningSettings, UniformSettings, SharedErrorSettings, DepthCheckSettings,
-    ShapeSymmetrySettings, VerificationSettings, SiftSettings, KeypointSettings,
+    ShapeSymmetrySettings, TwinSettings, VerificationSettings, SiftSettings, KeypointSettings,
     PointSettings, EdgeSettings, OrientedPointSettings)}  # fmt: skip
 
 # old flat key -> "section.key" (the migration table of docs/estimate.md, checked by a test)
@@ -334,6 +351,7 @@ class EstimateConfig:
     shared_error: SharedErrorSettings = field(default_factory=SharedErrorSettings)
     depth_check: DepthCheckSettings = field(default_factory=DepthCheckSettings)
     shape_symmetry: ShapeSymmetrySettings = field(default_factory=ShapeSymmetrySettings)
+    twins: TwinSettings = field(default_factory=TwinSettings)
     verification: VerificationSettings = field(default_factory=VerificationSettings)
     sift: SiftSettings = field(default_factory=SiftSettings)
     keypoints: KeypointSettings = field(default_factory=KeypointSettings)

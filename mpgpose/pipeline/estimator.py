@@ -38,6 +38,7 @@ from ..sensors.depth_check import (
 from . import edge_source, oriented_source, point_source, sift_source
 from .config import FEATURE_SOURCE_NAMES, EstimateConfig
 from .feature_set import FeatureSet, combine
+from .twins import add_twins
 from .types import Frame, ObjectEstimate
 
 __all__ = ["FEATURE_SOURCES", "EstimateConfig", "estimate_frame", "estimate_object",
@@ -322,6 +323,8 @@ def estimate_object(
     box = cfg.uniform_box()
     if len(fs):
         post, trace, rejected = verified_reasoning(fs.mixtures, fs.labels, check, cfg)
+        # shape twins the evidence cannot tell apart keep their weight (pipeline/twins.py)
+        post = add_twins(post, model, check, fs.mixtures, fs.matches["kind"], cfg)
         post = add_shared_error(post, *shared_error(cfg, sources))
     else:
         post, trace, rejected = MPG.uniform(box), [], []
