@@ -19,6 +19,7 @@ from cli_run import cli
 from scipy.spatial.transform import Rotation
 
 import mpgpose.cli.calibrate_cmd  # noqa: F401  (registers the command before main.py lists it)
+from mpgpose.errors import InputError
 from mpgpose.evaluation.metrics import symmetry_transformations
 from mpgpose.io.bop import ModelInfo
 from mpgpose.mpg.mixture import MPG, Box
@@ -282,3 +283,16 @@ def test_grid_takes_flat_and_section_names():
     g = C.Grid.make({"depth_check.n_eff": [1.0]}, base)
     assert g.keys == ("depth_check_n_eff",)
     assert g.config(base, (1.0,)).depth_check.n_eff == 1.0
+
+
+def test_grid_takes_the_keys_of_sections_without_flat_names():
+    # twins.* had no flat spelling: the grid and the overlay take its section.key
+    base = EstimateConfig()
+    g = C.Grid.make({"twins.n_eff": [1.0, 3.0]}, base)
+    assert g.keys == ("twins.n_eff",) and g.values["twins.n_eff"] == [10.0, 1.0, 3.0]
+    assert g.config(base, (3.0,)).twins.n_eff == 3.0
+    assert "twins.n_eff" in C.REASONING_KEYS  # re-runs the reasoning only
+    assert C.overlay_mapping({"features": ["oriented_points"]}, {"twins.n_eff": 3.0}) == {
+        "features": ["oriented_points"], "twins": {"n_eff": 3.0}}  # fmt: skip
+    with pytest.raises(InputError):
+        C.Grid.make({"twins.n_eff": [-1.0]}, base)

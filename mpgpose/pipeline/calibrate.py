@@ -12,9 +12,10 @@ density** under the posteriors of a calibration set (BOP scenes with ``scene_gt.
 * any other setting over a small **grid** of values (default :data:`DEFAULT_GRID`: the
   per-feature ``covariance_inflation`` and the depth check's tempering ``depth_check_n_eff``
   and ``verify_n_eff``). Settings the reasoning alone reads (:data:`REASONING_KEYS`) re-run
-  only the depth check and forward reasoning on each object's cached feature mixtures; the
-  others re-run feature extraction too. The best grid point is the one whose fitted shared
-  error gives the largest total log density.
+  only the depth check, forward reasoning and the twins step (pipeline/twins.py; its
+  ``twins.*`` keys, e.g. ``twins.n_eff``, are named ``section.key``) on each object's cached
+  feature mixtures; the others re-run feature extraction too. The best grid point is the
+  one whose fitted shared error gives the largest total log density.
 
 Cost: every (frame, object) runs the feature sources once per distinct value of the feature
 keys and the reasoning once per grid point; the shared-error fit is a few hundred evaluations
@@ -51,6 +52,7 @@ from ..mpg.scoring import hdr_coverage
 from . import estimator as est
 from .config import EstimateConfig
 from .schema import specs
+from .twins import add_twins
 
 #: Nominal levels of the reported coverage.
 LEVELS = (0.5, 0.9, 0.95)
@@ -73,6 +75,9 @@ REASONING_KEYS = frozenset({
     "verify_n_eff", "consensus_seed_features", "consensus_max_candidates", "min_features",
     "stop_mode_weight", "stop_rot_sd_deg", "stop_trans_sd_m", "prune_mass", "merge_distance",
     "max_components",
+    # the twins step (pipeline/twins.py) runs after verification, on the posterior
+    "twins.enabled", "twins.near_tol_frac", "twins.ring_step_deg", "twins.n_eff",
+    "twins.max_modes", "twins.min_weight", "twins.sift",
 })  # fmt: skip
 
 #: Default grid (the base config's own values are always added).
@@ -84,10 +89,21 @@ DEFAULT_GRID = {
 
 
 def setting_names() -> set:
-    """Every estimator setting by its flat name (``covariance_inflation``, ...)."""
+    """Every estimator setting by its flat name (``covariance_inflation``, ...), and those of
+    sections that never had flat names by ``section.key`` (``twins.n_eff``)."""
     from . import config
 
-    return set(specs(EstimateConfig)) | set(getattr(config, "FLAT_KEYS", {}))
+    flat = getattr(config, "FLAT_KEYS", {})
+    dotted = {f"{n}.{k}" for n, c in getattr(config, "SECTIONS", {}).items() for k in specs(c)}
+    return set(specs(EstimateConfig)) | set(flat) | (dotted - set(flat.values()))
+
+
+def get_setting(cfg: EstimateConfig, name: str):
+    """The value of setting ``name`` (flat, or ``section.key``) in ``cfg``."""
+    if "." in name:
+        sec, key = name.split(".", 1)
+        return getattr(getattr(cfg, sec), key)
+    return getattr(cfg, name)
 
 
 def with_settings(cfg: EstimateConfig, changes: dict) -> EstimateConfig:
@@ -99,7 +115,11 @@ def with_settings(cfg: EstimateConfig, changes: dict) -> EstimateConfig:
     """
     c = copy.deepcopy(cfg)
     for k, v in changes.items():
-        setattr(c, k, v)
+        if "." in k:
+            sec, key = k.split(".", 1)
+            setattr(getattr(c, sec), key, v)
+        else:
+            setattr(c, k, v)
     return type(cfg)(**c.to_dict())
 
 
@@ -183,7 +203,7 @@ class Grid:
             if k not in known or k in shared:
                 raise InputError("expected an estimator setting other than the shared-error "
                                  "keys (those are fitted)", field=f"--grid {k}")  # fmt: skip
-            base_v = getattr(base, k)
+            base_v = get_setting(base, k)
             vs = [base_v] + [v for v in vals if v != base_v]
             for v in vs:  # the config's own checks: type and range
                 try:
@@ -206,13 +226,19 @@ class Grid:
 
 
 # ---------------------------------------------------------------------- posteriors
-def reasoned(mixtures: list, labels: list, check, cfg: EstimateConfig) -> MPG:
-    """Steps 2-4 of ``estimate_object`` on cached feature mixtures: the posterior without the
-    shared error (the uniform when there are no features)."""
+def reasoned(
+    mixtures: list, labels: list, check, cfg: EstimateConfig, model=None, kinds=None
+) -> MPG:
+    """Steps 2-4 of ``estimate_object`` on cached feature mixtures, and its twins step
+    (:func:`~mpgpose.pipeline.twins.add_twins`, when ``model`` and the features' match
+    ``kinds`` are given): the posterior without the shared error (the uniform when there are
+    no features)."""
     if not mixtures:
         return MPG.uniform(cfg.uniform_box())
     mixtures = est.apply_depth_check(mixtures, check, cfg)
     post, _, _ = est.verified_reasoning(mixtures, labels, check, cfg)
+    if model is not None:
+        post = add_twins(post, model, check, mixtures, kinds, cfg)
     return post
 
 
@@ -254,7 +280,8 @@ def collect(
                 fs, sources, check = est.object_features(frame, models[oid], cfg_f, shared)
                 mix, labels = fs.mixtures, fs.labels
                 for p in pts:
-                    post = reasoned(mix, labels, check, grid.config(base, p))
+                    post = reasoned(mix, labels, check, grid.config(base, p), models[oid],
+                                    fs.matches["kind"])  # fmt: skip
                     for i in insts:
                         if i.obj_id == oid:
                             i.posteriors[p], i.sources[p] = post, sources
@@ -528,7 +555,7 @@ def fitted_settings(cfg: EstimateConfig, grid: Grid) -> dict:
     keys = list(grid.keys) + [k for v in SHARED_KEYS.values() for k in v]
     out = {}
     for k in keys:
-        v = getattr(cfg, k)
+        v = get_setting(cfg, k)
         out[k] = float(f"{v:.4g}") if isinstance(v, float) else v
     return out
 
@@ -630,7 +657,7 @@ def overlay_mapping(base_mapping: dict, settings: dict) -> dict:
         {k: v for k, v in base_mapping.items() if k not in config.FRAME_KEYS}
     )
     for k, v in settings.items():
-        sec, key = flat[k].split(".")
+        sec, key = (k if "." in k else flat[k]).split(".")
         nested.setdefault(sec, {})[key] = v
     return {**nested, **frame}
 
