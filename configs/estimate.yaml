@@ -138,6 +138,27 @@ verification:
   attempts: 2                 # [integer >= 0]
   n_eff: 100.0                # [number >= 0]
 
+# ---------------------------------------------------------------- appearance of each mode
+# In verification, before the dominant mode is picked, every mode is also weighed by guided
+# matching (pipeline/appearance_check.py): the taught SIFT features are projected at the mode's
+# pose; those that should be seen (in the image, facing the camera within their view cone, at
+# least size_bins_px[0] px across, not hidden behind the measured depth) are looked for near
+# their pixel. Each expected feature adds log(p_d/p_fa) when found, log((1-p_d)/(1-p_fa))
+# when not, per predicted-size bin; weight tempers the sum; only differences between modes
+# count (the best mode's mass against the uniform is left as it was). p_d / p_fa measured on
+# 30 generated frames (seed 202, RGB-D depth): benchmarks/pipeline.py --appearance-rates.
+appearance:
+  enabled: true               # [true/false]
+  weight: 0.5                 # [number in [0, 1]] tempering of the summed log likelihood ratio
+  size_bins_px: [2.0, 3.0, 5.0, 8.0]  # [list of 4 numbers > 0] lower edges of the predicted
+                              # keypoint-diameter bins (px, increasing); smaller: not expected
+  p_detect: [0.245, 0.204, 0.133, 0.080]  # [list of 4 numbers in (0, 1)] P(found | true pose)
+  p_false: [9.7e-5, 7.5e-5, 1.5e-4, 1.1e-3]  # [list of 4 numbers in (0, 1)] P(found | wrong pose)
+  max_desc_dist: 0.5          # [number > 0] RootSIFT L2 distance of a guided match
+  radius_sd: 2.0              # [number >= 0] search radius: this many projected pixel sds
+  min_radius_px: 3.0          # [number >= 0] ... at least (px)
+  max_radius_px: 10.0         # [number >= 0] ... at most (px)
+
 # ---------------------------------------------------------------- SIFT and matching ("sift")
 sift:
   contrast_threshold: 0.04    # [number >= 0] OpenCV SIFT contrast threshold

@@ -6,10 +6,11 @@ Python (:mod:`mpgpose.pipeline.schema`); nothing here calls into the sources or 
 
 Layout: :class:`EstimateConfig` holds ``features`` (which sources are fused) and one typed
 section per idea (:data:`SECTIONS`): ``reasoning``, ``uniform``, ``shared_error``,
-``depth_check``, ``shape_symmetry``, ``verification`` and one per feature source (``sift`` and
-its ``keypoints`` sensor model, ``points``, ``edges``, ``oriented_points``), so a source can take
-its own section (``cfg.edges.p_wrong``). The frame loader's keys (:data:`FRAME_KEYS`) stay at
-the top level of the same file and are :class:`~mpgpose.pipeline.frames.FrameConfig`'s.
+``depth_check``, ``shape_symmetry``, ``verification``, ``appearance`` and one per feature
+source (``sift`` and its ``keypoints`` sensor model, ``points``, ``edges``,
+``oriented_points``), so a source can take its own section (``cfg.edges.p_wrong``). The frame
+loader's keys (:data:`FRAME_KEYS`) stay at the top level of the same file and are
+:class:`~mpgpose.pipeline.frames.FrameConfig`'s.
 
 Old flat keys (until the next release). The flat names of before (``edge_p_wrong``, ...;
 :data:`FLAT_KEYS` maps each to its ``section.key``) are still accepted:
@@ -195,6 +196,31 @@ class VerificationSettings(Section):
 
 
 @dataclass
+class AppearanceSettings(Section):
+    """Appearance evidence of each mode in verification: guided matching of the taught SIFT
+    features at the mode's pose, scored as a likelihood ratio (pipeline/appearance_check.py)."""
+
+    NAME = "appearance"
+    FLAT = False
+    enabled: bool = setting(True)
+    weight: float = setting(0.5, ge=0, le=1)
+    size_bins_px: list[float] = setting([2.0, 3.0, 5.0, 8.0], length=4, gt=0)
+    # measured: benchmarks/pipeline.py --appearance-rates (30 frames, seed 202, RGB-D depth)
+    p_detect: list[float] = setting([0.245, 0.204, 0.133, 0.080], length=4, gt=0, lt=1)
+    p_false: list[float] = setting([9.7e-5, 7.5e-5, 1.5e-4, 1.1e-3], length=4, gt=0, lt=1)
+    max_desc_dist: float = setting(0.5, gt=0)
+    radius_sd: float = setting(2.0, ge=0)
+    min_radius_px: float = setting(3.0, ge=0)
+    max_radius_px: float = setting(10.0, ge=0)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if any(b <= a for a, b in zip(self.size_bins_px[:-1], self.size_bins_px[1:], strict=True)):
+            raise InputError(f"expected increasing bin edges, got {self.size_bins_px}",
+                             field="appearance.size_bins_px")  # fmt: skip
+
+
+@dataclass
 class SiftSettings(Section):
     """SIFT detection and descriptor matching ("sift"; its matches also feed "points")."""
 
@@ -310,7 +336,8 @@ class OrientedPointSettings(Section):
 # section name -> its class, in the order configs/estimate.yaml lists them
 SECTIONS: dict[str, type] = {c.NAME: c for c in (
     ReasoningSettings, UniformSettings, SharedErrorSettings, DepthCheckSettings,
-    ShapeSymmetrySettings, TwinSettings, VerificationSettings, SiftSettings, KeypointSettings,
+    ShapeSymmetrySettings, TwinSettings, VerificationSettings, AppearanceSettings, SiftSettings,
+    KeypointSettings,
     PointSettings, EdgeSettings, OrientedPointSettings)}  # fmt: skip
 
 # old flat key -> "section.key" (the migration table of docs/estimate.md, checked by a test)
@@ -353,6 +380,7 @@ class EstimateConfig:
     shape_symmetry: ShapeSymmetrySettings = field(default_factory=ShapeSymmetrySettings)
     twins: TwinSettings = field(default_factory=TwinSettings)
     verification: VerificationSettings = field(default_factory=VerificationSettings)
+    appearance: AppearanceSettings = field(default_factory=AppearanceSettings)
     sift: SiftSettings = field(default_factory=SiftSettings)
     keypoints: KeypointSettings = field(default_factory=KeypointSettings)
     points: PointSettings = field(default_factory=PointSettings)

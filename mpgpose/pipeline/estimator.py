@@ -36,6 +36,7 @@ from ..sensors.depth_check import (
     nearest_depth,
 )
 from . import edge_source, oriented_source, point_source, sift_source
+from .appearance_check import AppearanceCheck
 from .config import FEATURE_SOURCE_NAMES, EstimateConfig
 from .feature_set import FeatureSet, combine
 from .twins import add_twins
@@ -208,9 +209,14 @@ def consensus_order(stacked: tuple, n_seed: int, max_candidates: int = 256) -> n
 
 
 def verified_reasoning(
-    mixtures: list[MPG], labels: list, check: DepthCheck | None, cfg: EstimateConfig
-) -> tuple[MPG, list, list]:
+    mixtures: list[MPG], labels: list, check: DepthCheck | None, cfg: EstimateConfig,
+    appearance: AppearanceCheck | None = None,
+) -> tuple[MPG, list, list]:  # fmt: skip
     """Forward reasoning whose dominant mode must agree with the depth (config ``verify_*``).
+
+    ``appearance``: also weigh the modes by guided matching of the taught features at each
+    (:mod:`mpgpose.pipeline.appearance_check`, config ``appearance``), before the dominant one
+    is picked.
 
     Returns the posterior, the trace of the last attempt and one record per rejected mode
     (its violation fraction and the labels of the features set aside with it).
@@ -230,7 +236,10 @@ def verified_reasoning(
         # the depth weighs every mode, not only the dominant one: a mode pulled off by one
         # bad feature can lose to its neighbour without that feature, which then stands
         viol, _ = check.fractions(post.tangent, post.mean)
-        checked = reweighted(post, depth_log_factor(viol, cfg.verify_n_eff))
+        dlog = depth_log_factor(viol, cfg.verify_n_eff)
+        if appearance is not None:  # depth alone cannot reject a wrong pose on a background
+            dlog = dlog + appearance.log_factor(post.tangent, post.mean, post.cov)
+        checked = reweighted(post, dlog)
         k = int(np.argmax(checked.log_weight))
         if viol[k] <= cfg.verify_max_violation or len(rejected) >= cfg.verify_attempts:
             return checked, trace, rejected
@@ -322,7 +331,9 @@ def estimate_object(
     features_s = shared_s + (t1 - t0)
     box = cfg.uniform_box()
     if len(fs):
-        post, trace, rejected = verified_reasoning(fs.mixtures, fs.labels, check, cfg)
+        appearance = (AppearanceCheck(frame, model, cfg, shared.get("sift"))
+                      if cfg.appearance.enabled else None)  # fmt: skip
+        post, trace, rejected = verified_reasoning(fs.mixtures, fs.labels, check, cfg, appearance)
         # shape twins the evidence cannot tell apart keep their weight (pipeline/twins.py)
         post = add_twins(post, model, check, fs.mixtures, fs.matches["kind"], cfg)
         post = add_shared_error(post, *shared_error(cfg, sources))
