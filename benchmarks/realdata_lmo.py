@@ -1,13 +1,15 @@
 """Real-data benchmark: the LM-O frame (scene 2, image 3), eight objects, GT visible boxes.
 
-Run: ``.venv/bin/python benchmarks/realdata_lmo.py [--work out/bench_lmo] [--variants op,sift_op]``
-(needs ``../shared/realdata/lmo_test_000002_im000003``; output also written to
+Run: ``.venv/bin/python benchmarks/realdata_lmo.py [--work out/bench_lmo] [--variants op,sift_op]
+[--text FILE]`` (needs ``../shared/realdata/lmo_test_000002_im000003``; output also written to
 ``benchmarks/realdata_lmo_latest.txt``).
 
 1. copies the eight meshes + ``models_info.json`` into ``WORK/models`` and runs
    ``mpgpose teach WORK/models`` (renders only: the real frame is not used for teaching);
 2. ``mpgpose estimate DATASET/test/000002 --model WORK/models --gt-boxes --config C`` for each
-   variant: ``op`` = ``features: [oriented_points]``, ``sift_op`` = ``[sift, oriented_points]``,
+   variant: ``default`` = no setting (``features: auto``: SIFT, plus oriented points where SIFT
+   finds fewer than 8 matches), ``op`` = ``features: [oriented_points]``, ``sift_op`` =
+   ``[sift, oriented_points]``,
    ``sift`` = ``[sift]``, ``op_nocheck`` = ``op`` with the estimator's depth check off
    (``depth_check: {enabled: false}``);
 3. ``mpgpose evaluate`` (PnP RANSAC and Kabsch RANSAC + ICP on the same matches) and a per-object
@@ -33,6 +35,7 @@ OBJS = [1, 5, 6, 8, 9, 10, 11, 12]
 NAMES = {1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox", 11: "glue",
          12: "holepuncher"}  # fmt: skip
 VARIANTS = {
+    "default": "# the default configuration (features: auto, pipeline/source_choice.py)\n",
     "op": "features: [oriented_points]\n",
     "op_nocheck": "features: [oriented_points]\ndepth_check: {enabled: false}\n",
     "sift_op": "features: [sift, oriented_points]\n",
@@ -52,6 +55,20 @@ def teach(work: Path) -> Path:
     return models
 
 
+def _chosen_sources(frame_dir: Path) -> dict[int, str]:
+    """``obj_id -> "sift+oriented_points (3 SIFT matches)"``: the sources each object's
+    estimate used (its mixture meta ``sources``, pipeline/source_choice.py)."""
+    out = {}
+    for f in sorted(frame_dir.glob("obj_*.mixture.json")):
+        meta = json.loads(f.read_text()).get("meta", {})
+        src = meta.get("sources") or {}
+        n = src.get("n_sift")
+        out[int(meta.get("obj_id", 0))] = ("+".join(src.get("chosen", [])) or "none") + (
+            f" ({n} SIFT matches)" if n is not None else ""
+        )
+    return out
+
+
 def table(out: Path, variant: str) -> list[str]:
     rows = list(csv.DictReader(open(out / "evaluation.csv")))
     summary = json.loads((out / "summary.json").read_text())
@@ -64,13 +81,17 @@ def table(out: Path, variant: str) -> list[str]:
              f"{done.get('reasoning_s', float('nan')):.1f} s) = "
              f"{done.get('time_s', float('nan')) / n_obj:.1f} s per object", "",
              "| obj | method | rot err (sym) deg | t err mm | MSSD mm | MSSD/d | MSPD px | "
-             "< 0.1 d | s |", "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "< 0.1 d | s | sources |", "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    chosen = _chosen_sources(frame.parent)
     counts: dict[str, int] = {}
     for r in sorted(rows, key=lambda r: (int(r["obj_id"]), r["method"] != "mpgpose",
                                          r["method"])):  # fmt: skip
         o = int(r["obj_id"])
         if not int(r["estimated"]):
-            lines.append(f"| {o} {NAMES[o]} | {r['method']} | - | - | - | - | - | no | - |")
+            lines.append(
+                f"| {o} {NAMES[o]} | {r['method']} | - | - | - | - | - | no | - | "
+                f"{chosen.get(o, '') if r['method'] == 'mpgpose' else ''} |"
+            )
             continue
         m = float(r["mssd_mm"]) / float(r["diameter_mm"])
         ok = int(r["correct_mssd_0.1d"])
@@ -78,7 +99,8 @@ def table(out: Path, variant: str) -> list[str]:
         lines.append(
             f"| {o} {NAMES[o]} | {r['method']} | {float(r['rot_err_sym_deg']):.2f} | "
             f"{float(r['trans_err_mm']):.1f} | {float(r['mssd_mm']):.1f} | {m:.3f} | "
-            f"{float(r['mspd_px']):.1f} | {'yes' if ok else 'no'} | {float(r['time_s']):.2f} |"
+            f"{float(r['mspd_px']):.1f} | {'yes' if ok else 'no'} | {float(r['time_s']):.2f} | "
+            f"{chosen.get(o, '') if r['method'] == 'mpgpose' else ''} |"
         )
     lines += ["", "within MSSD 0.1 d: " + ", ".join(f"{k} {v}/{len(OBJS)}"
                                                   for k, v in sorted(counts.items()))]  # fmt: skip
@@ -89,7 +111,9 @@ def table(out: Path, variant: str) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=ROOT / "out" / "bench_lmo")
-    ap.add_argument("--variants", default="op,op_nocheck,sift_op,sift")
+    ap.add_argument("--variants", default="default,op,op_nocheck,sift_op,sift")
+    ap.add_argument("--text", type=Path, default=ROOT / "benchmarks" / "realdata_lmo_latest.txt",
+                    help="where the table is written as well")  # fmt: skip
     args = ap.parse_args()
     if not REAL.is_dir():
         sys.exit(f"{REAL} is absent")
@@ -115,7 +139,7 @@ def main() -> None:
         text += table(out, v) + [""]
     body = "\n".join(text)
     print(body)
-    (ROOT / "benchmarks" / "realdata_lmo_latest.txt").write_text(body + "\n", encoding="utf-8")
+    args.text.write_text(body + "\n", encoding="utf-8")
 
 
 if __name__ == "__main__":

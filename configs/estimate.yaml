@@ -24,9 +24,15 @@ min_detection_score: 0.0    # [number] --detections: ignore detections scoring b
 # (stereo matcher settings: configs/stereo.yaml; add a `stereo:` mapping here to override them)
 
 # ---------------------------------------------------------------- feature sources
-features: [sift]            # [non-empty list of strings from sift | oriented_points | edges |
-                            # points, each once] sources fused for every object (merged, most
-                            # distinctive first):
+features: [auto]            # [non-empty list of strings from sift | oriented_points | edges |
+                            # points | auto, each once] sources fused for every object (merged,
+                            # most distinctive first), or [auto] (alone; also written auto):
+                            # per object and frame, sift when the model has taught descriptors,
+                            # plus oriented_points when sift finds fewer than 8 matches in the
+                            # object's region and the region has depth; never oriented_points
+                            # without a region (--gt-boxes / --detections): its search would
+                            # cover the whole image. Each object's mixture.json meta records the
+                            # choice (sources). Rule and measurements: docs/estimate.md
                             # sift = SIFT keypoints matched to the taught descriptors
                             # oriented_points = oriented surface points from depth (FPFH/PPF)
                             # edges = 3-D edges from LSD segments and depth (below)

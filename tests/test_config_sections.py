@@ -70,6 +70,9 @@ def test_migration_table_in_docs_is_the_code_s_and_covers_the_old_file():
 def test_flat_file_of_before_loads_to_the_nested_file_s_config():
     flat, seen = _load(FLAT)
     nested, none = _load(NESTED)
+    # the old file lists the sources of the old default ([sift]); the default is auto now
+    assert flat.features == ["sift"] and nested.features == ["auto"]
+    flat.features = list(nested.features)
     assert flat == nested == EstimateConfig() and not none
     assert FrameConfig.from_yaml(FLAT) == FrameConfig.from_yaml(NESTED)
     # one warning per old key, each one line naming the file, the old key and the new one

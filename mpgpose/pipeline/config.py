@@ -60,6 +60,9 @@ FRAME_KEYS = ("depth_noise", "stereo", "rectify_alpha", "min_detection_score")
 # Feature sources a config's ``features`` may name; pipeline/estimator.py FEATURE_SOURCES maps
 # each to its module (and checks at import that it covers exactly these).
 FEATURE_SOURCE_NAMES = ("sift", "oriented_points", "edges", "points")
+# ``features: auto`` (the default; also ``[auto]``, alone): the sources chosen per object and
+# frame by the rule of pipeline/source_choice.py
+AUTO_FEATURES = "auto"
 
 # SIFT descriptor search (perception/matching.py): exhaustive, or OpenCV FLANN KD-trees
 MATCH_METHODS = ("exact", "flann")
@@ -369,10 +372,12 @@ class EstimateConfig:
         its section or another) or one setting given in both spellings.
     """
 
-    # feature sources fused for every object, in this order of preference (see FEATURE_SOURCES)
+    # feature sources fused for every object, in this order of preference (see FEATURE_SOURCES),
+    # or [auto]: chosen per object and frame (pipeline/source_choice.py)
     features: list[str] = setting(
-        ["sift"], choices=FEATURE_SOURCE_NAMES, nonempty=True, unique=True
-    )
+        [AUTO_FEATURES], choices=(*FEATURE_SOURCE_NAMES, AUTO_FEATURES), nonempty=True,
+        unique=True,
+    )  # fmt: skip
     reasoning: ReasoningSettings = field(default_factory=ReasoningSettings)
     uniform: UniformSettings = field(default_factory=UniformSettings)
     shared_error: SharedErrorSettings = field(default_factory=SharedErrorSettings)
@@ -400,8 +405,14 @@ class EstimateConfig:
         """Set and check every field from ``nested`` (:func:`nest_flat_keys`); an error about a
         setting given by its old flat name names that (and the new one in its message)."""
         try:
-            self.features = nested.get("features", ["sift"])
+            features = nested.get("features", [AUTO_FEATURES])
+            # ``features: auto`` written bare is the one-item list (a bare source name is not)
+            self.features = [features] if features == AUTO_FEATURES else features
             check_fields(self)  # features; the sections check themselves
+            if AUTO_FEATURES in self.features and len(self.features) > 1:
+                raise InputError(f"expected auto alone (it chooses the sources) or a list "
+                                 f"of sources, got {show(self.features)}",
+                                 field="features")  # fmt: skip
             for name, cls in SECTIONS.items():
                 value = nested.get(name)
                 if not isinstance(value, cls):

@@ -35,7 +35,7 @@ from ..sensors.depth_check import (
     depth_log_factor,
     nearest_depth,
 )
-from . import edge_source, oriented_source, point_source, sift_source
+from . import edge_source, oriented_source, point_source, sift_source, source_choice
 from .appearance_check import AppearanceCheck
 from .config import FEATURE_SOURCE_NAMES, EstimateConfig
 from .feature_set import FeatureSet, combine
@@ -279,8 +279,10 @@ def shared_error(cfg: EstimateConfig, sources: list[str]) -> tuple[float, float]
 
 
 def _sources(cfg: EstimateConfig) -> dict:
-    # the names were checked when cfg was made (config.FEATURE_SOURCE_NAMES)
-    return {n: FEATURE_SOURCES[n] for n in cfg.features}
+    # the names were checked when cfg was made (config.FEATURE_SOURCE_NAMES); ``auto``: every
+    # source its rule may choose (pipeline/source_choice.py), each prepared once per frame
+    names = source_choice.AUTO_CANDIDATES if source_choice.is_auto(cfg.features) else cfg.features
+    return {n: FEATURE_SOURCES[n] for n in names}
 
 
 def prepare_frame(frame: Frame, cfg: EstimateConfig) -> dict:
@@ -293,12 +295,28 @@ def object_features(
 ) -> tuple[FeatureSet, list[str], DepthCheck | None]:
     """Every configured source's features of one object (before the depth reweighting):
     the combined feature set, the names of the sources that gave features, and the object's
-    :class:`DepthCheck` (``None`` when the check is off or there are no features)."""
+    :class:`DepthCheck` (``None`` when the check is off or there are no features).
+
+    ``features: auto``: the sources of :mod:`mpgpose.pipeline.source_choice`'s rule (SIFT when
+    taught; oriented points added when SIFT's matches are few and the region has depth). The
+    choice and its reasons are ``fs.choice`` (a :class:`~.source_choice.SourceChoice`).
+    """
     region = frame.regions.get(model.obj_id)
-    parts = {
-        n: src.features(frame, model, cfg, shared[n], region) for n, src in _sources(cfg).items()
-    }
+    srcs = _sources(cfg)
+
+    def run(n: str) -> FeatureSet:
+        return srcs[n].features(frame, model, cfg, shared[n], region)
+
+    if source_choice.is_auto(cfg.features):
+        choice = source_choice.first_sources(model)
+        parts = {n: run(n) for n in choice.sources}
+        if source_choice.add_depth_source(choice, frame, region, len(parts.get("sift", ()))):
+            parts["oriented_points"] = run("oriented_points")
+    else:
+        choice = source_choice.listed(cfg.features)
+        parts = {n: run(n) for n in srcs}
     fs: FeatureSet = combine(list(parts.values()))
+    fs.choice = choice  # recorded in the posterior's meta (``sources``)
     check = DepthCheck(frame, model, cfg) if cfg.depth_check and len(fs) else None
     return fs, [n for n, p in parts.items() if len(p)], check
 
@@ -344,6 +362,7 @@ def estimate_object(
     post.meta.update({
         "features_used": [t["feature"] for t in trace], "trace": trace, "timings": timings,
         "n_matches": len(fs), "rejected_modes": rejected,
+        "sources": fs.choice.as_meta(),  # which sources ran and why (pipeline/source_choice.py)
     })  # fmt: skip
     return ObjectEstimate(model.obj_id, post, fs.mixtures, fs.matches, timings)
 
