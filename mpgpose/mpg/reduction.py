@@ -6,8 +6,12 @@
 2. **Merge**: each component joins the heaviest component whose tangent point lies within
    ``merge_angle`` and whose mean is within ``merge_distance`` (Mahalanobis distance with the
    summed covariances, in that component's chart); groups are merged by moment matching.
-3. **Cap**: keep at most ``max_components``: the heaviest stay as seeds and every other
-   component is merged into its nearest seed by moment matching.
+3. **Cap**: keep at most ``max_components``. Seeds are chosen greedily (the heaviest, then the
+   component that would cost most to merge into its cheapest seed, by an upper bound on
+   Runnalls' KL bound); every other component is merged by moment matching into the seed it
+   costs least to merge into, unless it lies farther than ``far_sd`` from that seed: then its
+   weight goes to the uniform component (mass the budget cannot hold), never into a far-away
+   mode. ``O(K · max_components)`` time, ``O(K)`` memory.
 
 The result's ``meta["reduction"]`` reports counts and weights pruned and merged. Total weight is
 conserved exactly (up to float rounding): pruned weight lands on the uniform component.
@@ -19,7 +23,7 @@ import numpy as np
 
 from .. import linalg as la
 from ..errors import ValidationError
-from ..geometry import quat_distance, to_chart
+from ..geometry import from_chart, quat_distance, to_chart
 from .mixture import MPG, Box
 from .recenter import recenter_arrays
 
@@ -55,6 +59,14 @@ def _merge_labels(m: MPG, merge_angle: float, merge_distance: float) -> np.ndarr
     return np.argmax(score, axis=0)
 
 
+def _group_sum(group: np.ndarray, G: int, X: np.ndarray) -> np.ndarray:
+    """Row sums of ``X (K,n)`` per group ``(G,n)``: one ``bincount`` over flat indices
+    (``np.add.at`` on the same rows is ~10× slower)."""
+    n = X.shape[1]
+    idx = (group[:, None] * n + np.arange(n)).ravel()
+    return np.bincount(idx, weights=X.ravel(), minlength=G * n).reshape(G, n)
+
+
 def _merge_by_label(m: MPG, label: np.ndarray) -> MPG:
     """Moment-match the components sharing a label, in the chart of the label's component.
 
@@ -69,76 +81,174 @@ def _merge_by_label(m: MPG, label: np.ndarray) -> MPG:
     lmax = float(m.log_weight.max())
     w = np.exp(m.log_weight - lmax)  # scaled: tiny weights must not underflow to 0/0
     W = np.bincount(group, weights=w, minlength=G)
-    mu = np.zeros((G, 6))
-    np.add.at(mu, group, w[:, None] * y)
-    mu /= W[:, None]
+    mu = _group_sum(group, G, w[:, None] * y) / W[:, None]
     dev = y - mu[group]
-    cov = np.zeros((G, 6, 6))
-    np.add.at(cov, group, w[:, None, None] * (m.cov + dev[:, :, None] * dev[:, None, :]))
-    cov /= W[:, None, None]
+    spread = w[:, None, None] * (m.cov + dev[:, :, None] * dev[:, None, :])
+    cov = _group_sum(group, G, spread.reshape(-1, 36)).reshape(G, 6, 6) / W[:, None, None]
     cov = 0.5 * (cov + np.swapaxes(cov, 1, 2))
     t2, m2, c2 = recenter_arrays(m.tangent[seeds], mu, cov)
     return MPG(t2, m2, c2, np.log(W) + lmax, m.uniform_log_weight, m.box, {})
 
 
-def _runnalls_to(m: MPG, seed: int, w: np.ndarray, ld: np.ndarray) -> np.ndarray:
-    """Runnalls' bound on the KL increase of merging each component into component ``seed``.
+def _conj_left(p: np.ndarray) -> np.ndarray:
+    """``(4,4)`` matrix ``M`` with ``M @ q = p* ⊗ q`` for columns ``q (4,N)`` (Hamilton, wxyz)."""
+    w, x, y, z = p[0], -p[1], -p[2], -p[3]  # p* = (w, −v)
+    return np.array([[w, -x, -y, -z], [x, w, -z, y], [y, z, w, -x], [z, -y, x, w]])
 
-    ``B(i,s) = ½ [(w_i + w_s) log|P_is| − w_i log|P_i| − w_s log|P_s|]`` with ``P_is`` the
-    moment-matched covariance of the pair, the means written in the seed's chart (a common
-    chart). ``w``: weights relative to the heaviest, ``ld``: ``log|P_i|``. ``(K,)``, 0 for the
-    seed itself.
+
+_COLS = 4096  # columns per BLAS call: keeps OpenBLAS on one thread (threads on a loaded
+# 2-core machine made a (6,6)@(6,55k) product 25× slower than this loop of small ones)
+_CELL_HASH = np.array([1, 1000003, 998244353, 1000000007, 2147483647, 4294967291, 68719476731])
+# fractional offsets of the shifted grids, per coordinate (golden-ratio steps; the first is 0)
+_GRID_SHIFTS = np.modf(np.arange(4)[:, None] * (np.arange(1, 8) * 0.6180339887))[0]
+_IU = np.triu_indices(6)  # the 21 distinct entries of a symmetric 6×6
+
+
+def _matmul_cols(A: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """``A @ X`` for ``A (r,c)`` and a wide ``X (c,N)``, in column blocks of :data:`_COLS`."""
+    out = np.empty((A.shape[0], X.shape[1]))
+    for j in range(0, X.shape[1], _COLS):
+        np.matmul(A, X[:, j : j + _COLS], out=out[:, j : j + _COLS])
+    return out
+
+
+class _Capper:
+    """Per-component terms of the merge bound, computed once for the whole cap.
+
+    The bound on the KL increase of merging component ``i`` into seed ``s`` (both Gaussians
+    in the seed's chart, the member's mean moved there, its covariance as is):
+
+        U(i,s) = w_i KL(N_i ‖ N_s)  ≥  B(i,s),
+
+    ``B`` Runnalls' bound ``½[(w_i+w_s) log|P_is| − w_i log|P_i| − w_s log|P_s|]`` with ``P_is``
+    the moment-matched pair covariance. Why ``U ≥ B``: ``B = w_i KL(N_i‖N_is) + w_s KL(N_s‖N_is)``
+    and the moment-matched ``N_is`` minimizes that sum over all Gaussians, so putting ``N_s`` in
+    its place can only raise it. ``U`` is exact to first order in ``w_i / w_s`` (seeds are the
+    heavy components), and it needs no per-pair factorization: with ``A = P_s⁻¹``,
+    ``tr(A P_i)`` is one product with the 21 distinct covariance entries and ``dᵀ A d`` one 6×6
+    product, so a pass over all components is a few small matrix products. Arrays are kept
+    component-last (``(6,K)``, ``(21,K)``): every row operation is then contiguous.
     """
-    x = to_chart(m.tangent[seed], m.tangent)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        d = np.concatenate([x + m.mean[:, :3], m.mean[:, 3:]], axis=1) - m.mean[seed]
-        ws = w[seed]
-        f = w / (w + ws)
-        # P = f P_i + (1 − f) P_s + f (1 − f) d dᵀ, built in place (K×6×6, the hot part)
-        P = np.einsum("ki,kj->kij", d, (1.0 - f)[:, None] * d)
-        P += m.cov
-        P -= m.cov[seed]
-        P *= f[:, None, None]
-        P += m.cov[seed]
-        ld_pair = 2.0 * np.sum(np.log(np.diagonal(la.cholesky(P), axis1=1, axis2=2)), axis=1)
-        cost = 0.5 * ((w + ws) * ld_pair - w * ld - ws * ld[seed])
-    cost[~np.isfinite(cost)] = np.inf
-    cost[seed] = 0.0
-    return cost
+
+    def __init__(self, m: MPG):
+        self.m = m
+        self.w = np.exp(m.log_weight - m.log_weight.max())  # relative: no underflow
+        self.ld = 2.0 * np.sum(np.log(np.diagonal(m.chol, axis1=1, axis2=2)), axis=1)
+        self.tT = np.ascontiguousarray(m.tangent.T)  # (4,K)
+        self.muT = np.ascontiguousarray(m.mean.T)  # (6,K)
+        self.covT = np.ascontiguousarray(m.cov[:, _IU[0], _IU[1]].T)  # (21,K)
+        self.off = np.where(_IU[0] == _IU[1], 1.0, 2.0)  # off-diagonal entries count twice
+
+    def deviation(self, s: int) -> np.ndarray:
+        """Means ``(6,K)`` in seed ``s``'s chart minus the seed's mean (inf/NaN 180° away).
+
+        The member's rotation mean is added to the chart coordinate of its tangent point (the
+        first-order chart change, as in the merge itself)."""
+        m = self.m
+        r = _matmul_cols(_conj_left(m.tangent[s]), self.tT)
+        d = np.empty_like(self.muT)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            np.divide(r[1:], r[0], out=d[:3])
+        d[:3] += self.muT[:3]
+        d[3:] = self.muT[3:]
+        d -= m.mean[s][:, None]
+        return d
+
+    def bound(self, s: int) -> np.ndarray:
+        """``U(i,s)`` for every component ``i`` ``(K,)``; 0 for the seed, inf where undefined."""
+        d = self.deviation(s)
+        A = np.linalg.inv(self.m.cov[s])
+        with np.errstate(invalid="ignore", over="ignore"):
+            tr = _matmul_cols((A[_IU] * self.off)[None], self.covT)[0]
+            q = tr + np.sum(_matmul_cols(A, d) * d, axis=0)
+            cost = (0.5 * self.w) * (q - 6.0 + self.ld[s] - self.ld)
+        cost[~np.isfinite(cost)] = np.inf
+        cost[s] = 0.0
+        return np.maximum(cost, 0.0)
+
+    def far(self, label: np.ndarray, far_sd: float) -> np.ndarray:
+        """``(K,)`` bool: the mean is farther than ``far_sd`` from its seed's (Mahalanobis with
+        the summed covariances, in the seed's chart)."""
+        m = self.m
+        with np.errstate(invalid="ignore", divide="ignore"):
+            x = to_chart(m.tangent[label], m.tangent)
+            d = np.concatenate([x + m.mean[:, :3], m.mean[:, 3:]], axis=1) - m.mean[label]
+            z = la.solve_lower(la.cholesky(m.cov + m.cov[label]), d)
+            d2 = np.sum(z * z, axis=1)
+        return ~(d2 <= far_sd**2)
+
+
+class _Cells:
+    """Weight near each component's mean pose, from grid cells: a cheap estimate of the mass
+    one seed there could hold, so that a mode made of many light components outranks a single
+    heavier one.
+
+    Coordinates: the mean pose as the unit quaternion with ``qw ≥ 0`` (4 numbers) and the
+    translation (3), in units of a seed's reach ``far_sd · √2 ·`` the median component sd
+    (rotation: Gibbs sd, about the quaternion's scale for small angles; translation: metres).
+    Cubes of side one reach, on :data:`_GRID_SHIFTS` shifted grids: a compact mode that one
+    grid cuts at a face (a mode at the identity lies on the faces through 0) is whole in
+    another; each component gets the largest of its cells' weights. Set-up ``O(K log K)``,
+    each :meth:`mass` ``O(K)``.
+    """
+
+    def __init__(self, m: MPG, far_sd: float):
+        q = from_chart(m.tangent, m.mean[:, :3])
+        q = np.where(q[:, :1] < 0, -q, q)
+        var = np.diagonal(m.cov, axis1=1, axis2=2)
+        reach_r = far_sd * np.sqrt(2.0 * np.median(var[:, :3]))
+        reach_t = far_sd * np.sqrt(2.0 * np.median(var[:, 3:]))
+        y = np.concatenate([q / reach_r, m.mean[:, 3:] / reach_t], axis=1)
+        self.cells = []
+        for shift in _GRID_SHIFTS:
+            key = np.floor(y + shift).astype(np.int64)
+            # one int64 per cell (a wrapping linear hash: 20× faster than np.unique over
+            # rows; a rare collision only merges two cells' estimates, which order the seeds)
+            self.cells.append(np.unique(key @ _CELL_HASH, return_inverse=True)[1])
+
+    def mass(self, w: np.ndarray) -> np.ndarray:
+        """``(K,)``: the largest total of ``w`` over the cells (one per grid) holding each."""
+        out = np.zeros(len(w))
+        for cell in self.cells:
+            out = np.maximum(out, np.bincount(cell, weights=w)[cell])
+        return out
 
 
 def _cap_labels(m: MPG, cap: int, far_sd: float) -> np.ndarray:
     """Labels for at most ``cap`` groups; ``-1``: the component goes to the uniform.
 
     Seeds are chosen greedily (the heaviest first, then the component whose merge into its
-    nearest seed would cost most, Runnalls' bound), every component joins the seed it costs
-    least to merge into, and a component farther than ``far_sd`` from that seed (a separate
-    mode) goes to the uniform instead of into a far-away mode. Work O(K · cap): one vectorized
-    pass over the components per seed.
+    cheapest seed would cost most by the bound ``U`` of :class:`_Capper`, an upper bound on
+    Runnalls' KL bound), every component joins the seed it costs least to merge into, and a
+    component farther than ``far_sd`` from that seed (a separate mode) goes to the uniform
+    instead of into a far-away mode. Work ``O(K · cap)``, memory ``O(K)``: one vectorized pass
+    over the components per seed, keeping only the running cheapest seed.
     """
-    w = np.exp(m.log_weight - m.log_weight.max())
-    ld = 2.0 * np.sum(np.log(np.diagonal(m.chol, axis1=1, axis2=2)), axis=1)
-    seeds = [int(np.argmax(w))]
-    costs = [_runnalls_to(m, seeds[0], w, ld)]
-    best = costs[0].copy()
+    c, cells = _Capper(m), _Cells(m, far_sd)
+    seeds: list[int] = []
+    best = np.full(len(m), np.inf)  # cheapest merge so far (inf: no seed yet)
+    which = np.zeros(len(m), dtype=np.intp)  # index into seeds of the cheapest seed so far
+    # A component beyond far_sd of every seed goes to the uniform whatever its distance: what
+    # it costs is the mass lost, not its distance. So its priority is capped at what its cell
+    # would lose: far_sd² (the bound's value at the far boundary for equal covariances) times
+    # the weight not yet held in its cell (the mass a seed there could hold), plus its own
+    # weight (ties). Without the ceiling the seeds chase the farthest outliers; with the
+    # component's own weight alone a heavy singleton outranks a mode of many light components.
+    far_cost = far_sd**2 * c.w
     while len(seeds) < cap:
-        nxt = int(np.argmax(np.where(np.isfinite(best), best, np.max(w) * 1e300)))
+        loose = np.where(best >= far_cost, c.w, 0.0)  # not held by any seed so far
+        nxt = int(np.argmax(np.minimum(best, far_sd**2 * (cells.mass(loose) + c.w))))
         if best[nxt] <= 0.0:
             break
+        cost = c.bound(nxt)
+        better = cost < best
+        which[better] = len(seeds)
+        best = np.where(better, cost, best)
         seeds.append(nxt)
-        costs.append(_runnalls_to(m, nxt, w, ld))
-        best = np.minimum(best, costs[-1])
-    C = np.stack(costs)  # (S,K)
-    label = np.asarray(seeds)[np.argmin(C, axis=0)]
-    # Far: the member's mean is more than far_sd from its seed's (Mahalanobis with the summed
-    # covariances, in the seed's chart). Runnalls' bound alone grows only like log(1 + d²/4)
-    # for equal weights, so it would fold distinct modes into one blob.
-    with np.errstate(invalid="ignore", divide="ignore"):
-        x = to_chart(m.tangent[label], m.tangent)
-        d = np.concatenate([x + m.mean[:, :3], m.mean[:, 3:]], axis=1) - m.mean[label]
-        z = la.solve_lower(la.cholesky(m.cov + m.cov[label]), d)
-        d2 = np.sum(z * z, axis=1)
-    label[~(d2 <= far_sd**2)] = -1
+    label = np.asarray(seeds)[which]
+    # Far: Runnalls' bound alone grows only like log(1 + d²/4) for equal weights, so it would
+    # fold distinct modes into one blob; beyond far_sd the member is a mode of its own.
+    label[c.far(label, far_sd)] = -1
     label[seeds] = seeds
     return label
 
@@ -225,10 +335,10 @@ def _prune(m: MPG, prune_mass: float, min_weight: float, report: dict) -> tuple[
 
 
 def _cap(cur: MPG, max_components: int, far_sd: float, report: dict) -> tuple[MPG, float]:
-    """Step 3: the heaviest ``max_components`` stay as seeds; every other component is merged
-    into its nearest seed (Mahalanobis distance in the seed's chart) by moment matching, so the
-    mass and the spread it represents are kept, except those farther than ``far_sd``, which go
-    to the uniform component. Returns the capped mixture and the weight sent to the uniform."""
+    """Step 3: at most ``max_components`` seeds (:func:`_cap_labels`); every other component
+    is merged into its seed by moment matching, so the mass and the spread it represents are
+    kept, except those farther than ``far_sd``, which go to the uniform component. Returns the
+    capped mixture and the weight sent to the uniform."""
     if max_components == 0:
         report["capped"] = len(cur)
         empty = MPG(np.zeros((0, 4)), np.zeros((0, 6)), np.zeros((0, 6, 6)), np.zeros(0))
