@@ -13,7 +13,12 @@ import numpy as np
 
 from mpgpose.geometry.quaternion import matrix_to_quat, quat_to_matrix
 from mpgpose.perception.guided_matching import guided_match, predict_features
-from mpgpose.pipeline.appearance_check import AppearanceCheck, bin_log_ratios, projected_sd_px
+from mpgpose.pipeline.appearance_check import (
+    AppearanceCheck,
+    bin_log_ratios,
+    indistinguishable,
+    projected_sd_px,
+)
 from mpgpose.pipeline.config import EstimateConfig
 from mpgpose.pipeline.frame_task import load_models
 from mpgpose.pipeline.frames import SceneFrames
@@ -101,6 +106,19 @@ def test_projected_sd_matches_monte_carlo():
         assert abs(sd[i] / np.sqrt(lam) - 1) < 0.03
 
 
+def test_indistinguishable_groups_by_brute_force():
+    rng = np.random.default_rng(6)
+    base = rng.uniform(0, 100, (40, 2))
+    shifts = np.array([0.0, 2.0, 3.9, 30.0, 31.0, 80.0])  # chain 0-1-2 (steps <= 2), 3-4, 5
+    uv = base[None] + shifts[:, None, None] * np.array([1.0, 0.0])
+    uv[1, :3] = np.nan  # behind the camera for a few features: the median still decides
+    same = indistinguishable(uv, 2.0)
+    ref = np.zeros((6, 6), bool)
+    for group in ([0, 1, 2], [3, 4], [5]):
+        ref[np.ix_(group, group)] = True
+    assert np.array_equal(same, ref)
+
+
 def test_bin_log_ratios():
     hit, miss = bin_log_ratios([0.2, 0.5], [0.01, 0.05])
     assert np.allclose(hit, [np.log(20), np.log(10)])
@@ -125,7 +143,7 @@ def test_true_pose_has_more_appearance_evidence_than_displaced_ones():
     mean[:, 3:] = [t, t + [0.06, 0.0, 0.0], t]
     cov = np.repeat(np.diag([1e-6] * 3 + [1e-6] * 3)[None], 3, 0)
     dlog = chk.log_factor(qs, mean, cov)
-    expected, hits = chk.counts(qs, mean, cov)
+    expected, hits, _ = chk.counts(qs, mean, cov)
     assert hits[0].sum() > 20 and hits[0].sum() > 5 * hits[1:].sum(1).max()
     assert dlog[0] == 0.0 and dlog[1] < -10 and dlog[2] < -10
     # one component: nothing to compare, no change (and no work)

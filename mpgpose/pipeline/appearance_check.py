@@ -26,11 +26,14 @@ is where the pose puts it. For each component (mode) of a fused posterior:
    ``weight`` (≤ 1) tempers the sum: neighbouring features are not independent (one blurred
    patch loses several).
 
-Only the *differences* between modes are used: the factor added to each component's log weight
-is ``L_k − max_j L_j``. The uniform (all matches wrong) component has no pose to predict
-features at, so its appearance likelihood is unknown; taking the best mode as the reference
-leaves the mass of the best mode against the uniform as the depth check and the fusion made it,
-and a posterior with one mode unchanged (the check then costs nothing).
+Modes that put the features within ``min_radius_px`` of each other (median over the
+features) cannot be told apart by looking there: each gets the best ratio of its group
+(:func:`indistinguishable`), so guided matching chooses between views, not between near
+copies of one. Only the *differences* between modes are used: the factor added to each
+component's log weight is ``L_k − max_j L_j``. The uniform (all matches wrong) component has
+no pose to predict features at, so its appearance likelihood is unknown; taking the best mode
+as the reference leaves the mass of the best mode against the uniform as the depth check and
+the fusion made it, and a posterior with one mode unchanged (the check then costs nothing).
 """
 
 from __future__ import annotations
@@ -69,6 +72,16 @@ def projected_sd_px(
     a, b, c = S[..., 0, 0], S[..., 1, 1], S[..., 0, 1]
     lam = 0.5 * (a + b) + np.sqrt(0.25 * (a - b) ** 2 + c**2)
     return np.sqrt(np.maximum(lam, 0.0))
+
+
+def indistinguishable(uv: np.ndarray, resolution_px: float) -> np.ndarray:
+    """``(M, M)`` bool: modes linked by a chain of modes whose predicted pixels ``uv (M, N, 2)``
+    lie, in the median over the features, within ``resolution_px`` of each other."""
+    d = np.linalg.norm(uv[:, None] - uv[None, :], axis=-1)  # (M, M, N); NaN behind the camera
+    near = np.median(np.where(np.isfinite(d), d, np.inf), axis=-1) <= resolution_px
+    for _ in range(max(1, int(np.ceil(np.log2(max(len(uv), 2)))))):  # transitive closure
+        near = near | ((near.astype(np.int64) @ near.astype(np.int64)) > 0)
+    return near
 
 
 def bin_log_ratios(p_detect, p_false) -> tuple[np.ndarray, np.ndarray]:
@@ -110,8 +123,9 @@ class AppearanceCheck:
 
     def counts(
         self, tangent: np.ndarray, mean: np.ndarray, cov: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Expected and matched features per mode and size bin, ``(M, B)`` each."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Expected and matched features per mode and size bin, ``(M, B)`` each, and the
+        predicted pixels ``(M, N, 2)`` of all taught features."""
         a, f = self.cfg.appearance, self.feats
         xy, desc = self._keypoints()
         R, t = component_poses(tangent, mean)
@@ -130,7 +144,7 @@ class AppearanceCheck:
         hits = np.zeros((len(mean), B))
         np.add.at(expected, (m_idx, b), 1.0)
         np.add.at(hits, (m_idx, b), matched.astype(float))
-        return expected, hits
+        return expected, hits, pred.uv
 
     def log_factor(self, tangent: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """``(M,)`` term added to each component's log weight (module docstring): tempered log
@@ -140,9 +154,14 @@ class AppearanceCheck:
         if M < 2 or not a.enabled or a.weight == 0:
             return np.zeros(M)
         t0 = time.perf_counter()
-        expected, hits = self.counts(tangent, mean, cov)
+        expected, hits, uv = self.counts(tangent, mean, cov)
         lr_hit, lr_miss = bin_log_ratios(a.p_detect, a.p_false)
         llr = a.weight * (hits @ lr_hit + (expected - hits) @ lr_miss)
+        # modes that put the features within the least search radius of each other cannot be
+        # told apart by looking there (a feature at the edge of the radius would decide): each
+        # gets the best ratio of its group, so guided matching chooses only between views
+        same = indistinguishable(uv, a.min_radius_px)
+        llr = np.where(same, llr[None, :], -np.inf).max(axis=1)
         self.seconds += time.perf_counter() - t0
         self.last = {"expected": expected.sum(1).tolist(), "matched": hits.sum(1).tolist(),
                      "log_lr": llr.tolist()}  # fmt: skip
@@ -196,7 +215,7 @@ def measure_rates(
         Rs, ts = np.concatenate([R[None], Rw]), np.concatenate([t[None], tw])
         q = matrix_to_quat(Rs)
         mean = np.concatenate([np.zeros((len(ts), 3)), ts], axis=1)
-        expected, hits = chk.counts(q, mean, np.zeros((len(ts), 6, 6)))
+        expected, hits, _ = chk.counts(q, mean, np.zeros((len(ts), 6, 6)))
         acc += np.stack([expected[0], hits[0], expected[1:].sum(0), hits[1:].sum(0)])
     # (m + 1) / (n + 2): the posterior mean under a uniform prior, never 0 or 1 (a bin where no
     # wrong pose matched must not make a match infinitely decisive)
