@@ -324,6 +324,38 @@ def bench_small_fusion(rng):
     return out
 
 
+def bench_fusion_large(rng):
+    """Issue 12: fuse two 3000-component mixtures (9 million pairs) in bounded memory. Random
+    mixtures as in bench_fusion (B: A's components perturbed by about one sd): pairs are gated
+    in chunks (a bound from the mean rotations and translations first, then the first
+    Gauss-Newton round), survivors fused in chunks of 16384 pairs. Time and traced peak
+    memory of one run under tracemalloc (about 80 s of CPU on the shared machine). Before:
+    MemoryError at 10 GB. Its own generator: the rows after it draw the same inputs as
+    without it."""
+    import tracemalloc
+
+    rng = np.random.default_rng(3000)
+    K = 3000
+    A = random_mixture(K, rng, 0.05)
+    B = mp.MPG.from_weights(
+        canonical(A.tangent + rng.normal(0, 0.02, A.tangent.shape)),
+        A.mean + np.c_[rng.normal(0, 0.05, (K, 3)), rng.normal(0, 0.005, (K, 3))],
+        A.cov,
+        rng.dirichlet(np.ones(K)),
+    )
+    for m in (A, B):
+        m.log_z  # noqa: B018
+    tracemalloc.start()
+    t0, c0 = time.perf_counter(), time.process_time()
+    F = mp.fuse(A, B)
+    out = {"fuse_3000x3000_s": time.perf_counter() - t0,
+           "fuse_3000x3000_cpu_s": time.process_time() - c0,
+           "fuse_3000x3000_peak_MB": tracemalloc.get_traced_memory()[1] / 2**20,
+           "components_out": len(F)}  # fmt: skip
+    tracemalloc.stop()
+    return out
+
+
 def main() -> None:
     rng = np.random.default_rng(2026)
     print(f"# mpgpose engine benchmark — {platform.processor() or platform.machine()}, "
@@ -335,6 +367,7 @@ def main() -> None:
            "fusion_distance": bench_fusion_distance(rng),
            "lever_and_inverse": bench_lever_and_inverse(rng),
            "small_fusion": bench_small_fusion(rng),
+           "fusion_large": bench_fusion_large(rng),
            "scaling": bench_scaling(rng)}  # fmt: skip
     for group, vals in res.items():
         print(f"\n[{group}]")

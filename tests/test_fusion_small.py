@@ -25,22 +25,24 @@ def _log_evidence_is(pA, mA, SA, pB, mB, SB, n, rng):
 
 
 @pytest.mark.parametrize(
-    "sd_a, sd_b, sep, mean_ra",
+    "sd_a, sd_b, sep, mean_ra, dt",
     [
-        (0.3, 0.3, 120.0, 0.0),  # wide, re-centred
-        (0.5, 0.2, 150.0, 0.0),
-        (0.4, 0.4, 100.0, 0.3),  # A's mean 33° from its tangent point
-        (0.6, 0.3, 170.0, -0.5),
+        (0.3, 0.3, 120.0, 0.0, 0.01),  # wide, re-centred
+        (0.5, 0.2, 150.0, 0.0, 0.05),
+        (0.4, 0.4, 100.0, 0.3, 0.03),  # A's mean 33° from its tangent point
+        (0.6, 0.3, 170.0, -0.5, 0.0),
+        (0.2, 0.2, 40.0, 0.0, 0.06),  # close in rotation, 3 sd apart in translation
     ],
 )
-def test_mass_bound_holds_against_importance_sampling(sd_a, sd_b, sep, mean_ra):
+def test_mass_bound_holds_against_importance_sampling(sd_a, sd_b, sep, mean_ra, dt):
+    """Both bounds (rotation alone; rotation and translation) against importance sampling."""
     rng = np.random.default_rng(int(sep))
     pA, pB = _yaw(0.0), _yaw(sep)
     # A's mean rotation is at yaw(2 atan(mean_ra)) written in the chart at pA; keep the mean
     # rotations sep apart by moving pA the other way
     pA = _yaw(-np.rad2deg(2 * np.arctan(mean_ra)))
     mA = np.r_[0, 0, mean_ra, 0, 0, 1.0]
-    mB = np.r_[0, 0, 0, 0.01, 0, 1.0]
+    mB = np.r_[0, 0, 0, dt, 0, 1.0]
     SA = np.diag([sd_a**2] * 3 + [0.02**2] * 3)
     SB = np.diag([sd_b**2] * 3 + [0.02**2] * 3)
     log_ev = _log_evidence_is(pA, mA, SA, pB, mB, SB, 200_000, rng)
@@ -49,7 +51,14 @@ def test_mass_bound_holds_against_importance_sampling(sd_a, sd_b, sep, mean_ra):
     lz = np.log(ref_z(mA[:3], SA[:3, :3])) + np.log(ref_z(mB[:3], SB[:3, :3]))
     with np.errstate(all="ignore"):
         bound = fusion._mass_bound(sides, theta, np.array([-lz]), np.array([True]))
+        ca, cb = (
+            fusion._bound_constants(mA[None], SA[None]),
+            fusion._bound_constants(mB[None], SB[None]),
+        )
+        lt = [np.linalg.eigvalsh(S[3:, 3:])[-1:] for S in (SA, SB)]
+        bound_t = fusion._translation_bound(theta, np.array([dt]), np.array([-lz]), ca, cb, *lt)
     assert bound[0] >= log_ev  # weights 1: the bound is on log ∫ pg_A pg_B itself
+    assert bound_t[0] >= log_ev
 
 
 def test_mass_bound_is_tight_enough_to_skip_wrong_matches():

@@ -42,6 +42,9 @@ from .truncation import truncate_to_box
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 DEFAULT_GATE = 25.0
+# Most pairs fused in one batch (about 6 kB each: 380 MB traced peak for 256 × 256); larger
+# products go in chunks of this many pairs.
+DEFAULT_CHUNK_PAIRS = 1 << 16
 # Largest Newton decrement² (gᵀH⁻¹g, nats ×2) at which the Laplace step is taken (see fuse_pairs).
 LAPLACE_MAX_DECREMENT = 0.1
 LAPLACE_NEWTON_STEPS = 4
@@ -388,6 +391,8 @@ def fuse_pairs(
         return _fuse_pairs(tA, mA, SA, tB, mB, SB, iterations, log_prior, gate, start)
 
 
+# Pairs probed first by _gate_pairs (the best bounded): their scores set the gate's floor.
+_GATE_PROBE = 1024
 # Split points tried by _mass_bound: fractions of the angle between the two means.
 _BOUND_SPLITS = np.linspace(0.0, 1.0, 17)
 
@@ -406,17 +411,55 @@ def _mass_bound(sides, theta, log_prior, far):
     bound over ``α`` (a grid) is returned, ``(n,)``; ``log_prior`` holds
     ``log(w_A w_B / (Z_A Z_B))`` (dividing each term by both ``Z ≤ 1`` only loosens it).
     """
-    th = theta[far][:, None] * _BOUND_SPLITS  # (n, G) angle from A's mean
+    ca = _bound_constants(sides[1][far], sides[2][far])
+    cb = _bound_constants(sides[4][far], sides[5][far])
+    return _bound_from(theta[far], log_prior[far], ca, cb)
+
+
+def _bound_constants(mean, cov):
+    """Per component, what :func:`_mass_bound` needs: ``log|Σ|``, the largest eigenvalue of
+    ``Σ_rr`` and ``|μ_r|``, each ``(n,)``."""
+    log_det = 2.0 * np.log(la.cholesky_nan(cov).diagonal(axis1=1, axis2=2)).sum(axis=1)
+    lam = np.linalg.eigvalsh(cov[:, :3, :3])[:, -1]  # far pairs are rare: one call
+    return log_det, lam, np.sqrt((mean[:, :3] ** 2).sum(axis=1))
+
+
+def _translation_bound(theta, dist, log_prior, ca, cb, lt_a, lt_b):
+    """A second bound like :func:`_bound_from`, with the translations too: every pose is at
+    least ``αθ`` from A's mean rotation or ``(1 − α)θ`` from B's, and at least ``βD`` from A's
+    mean translation or ``(1 − β)D`` from B's (``D = dist``), so the four regions each bound
+    the product by one side's largest value there (``yᵀΣ⁻¹y`` is at least each block's
+    ``|y_r|²/λ_r``, ``|y_t|²/λ_t``; ``lt``: largest eigenvalues of ``Σ_tt``). ``α``, ``β``
+    balance the two sides' spreads. Returns ``(n,)``.
+    """
+    (da, ra, mua), (db, rb, mub) = ca, cb
+    al = np.sqrt(ra) / (np.sqrt(ra) + np.sqrt(rb))
+    be = np.sqrt(lt_a) / (np.sqrt(lt_a) + np.sqrt(lt_b))
+    qa, qb = [], []
+    for lam, mu, delta, out in ((ra, mua, al * theta, qa), (rb, mub, (1.0 - al) * theta, qb)):
+        far_p = np.clip(delta - 2.0 * np.arctan(mu), 0.0, np.pi)
+        rho = np.maximum(0.5 * delta, np.tan(0.5 * far_p) - mu)
+        out.append(0.5 * rho**2 / lam)
+    qa.append(0.5 * (be * dist) ** 2 / lt_a)
+    qb.append(0.5 * ((1.0 - be) * dist) ** 2 / lt_b)
+    ca0, cb0 = -0.5 * da, -0.5 * db
+    regions = np.stack([ca0 - np.maximum(*qa), cb0 - np.maximum(*qb),
+                        np.minimum(ca0 - qa[0], cb0 - qb[1]),
+                        np.minimum(cb0 - qb[0], ca0 - qa[1])])  # fmt: skip
+    return log_prior - 3.0 * _LOG_2PI + logsumexp(regions, axis=0)
+
+
+def _bound_from(theta, log_prior, ca, cb):
+    """:func:`_mass_bound` from the angles ``θ (n,)``, the log priors and both sides'
+    :func:`_bound_constants` (gathered per pair)."""
+    th = theta[:, None] * _BOUND_SPLITS  # (n, G) angle from A's mean
     terms = []
-    for mean, S, delta in ((sides[1][far], sides[2][far], th),
-                           (sides[4][far], sides[5][far], theta[far][:, None] - th)):  # fmt: skip
-        mu = np.sqrt((mean[:, :3] ** 2).sum(axis=1))[:, None]
+    for (log_det, lam, mu), delta in ((ca, th), (cb, theta[:, None] - th)):
+        mu = mu[:, None]
         far_p = np.clip(delta - 2.0 * np.arctan(mu), 0.0, np.pi)  # least angle from the tangent
         rho = np.maximum(0.5 * delta, np.tan(0.5 * far_p) - mu)
-        log_det = 2.0 * np.log(la.cholesky_nan(S).diagonal(axis1=1, axis2=2)).sum(axis=1)
-        lam = np.linalg.eigvalsh(S[:, :3, :3])[:, -1:]  # far pairs are rare: one call
-        terms.append(-0.5 * log_det[:, None] - 0.5 * rho**2 / lam)
-    return log_prior[far] - 3.0 * _LOG_2PI + np.logaddexp(*terms).min(axis=1)
+        terms.append(-0.5 * log_det[:, None] - 0.5 * rho**2 / lam[:, None])
+    return log_prior - 3.0 * _LOG_2PI + np.logaddexp(*terms).min(axis=1)
 
 
 def _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate, pre, best):
@@ -494,6 +537,122 @@ def _pair_parts(a: MPG, b: MPG, iterations: int, gate: float, floor: float = -np
     return parts
 
 
+def _chunk_sides(a: MPG, b: MPG, k: np.ndarray) -> tuple:
+    """Both sides of the flat pair indices ``k`` (pair ``k`` is ``(k // K_B, k % K_B)``), their
+    log prior ``log(w_A w_B / (Z_A Z_B))`` and :func:`_mean_rotations`."""
+    ia, ib = np.divmod(k, len(b))
+    sides = (a.tangent[ia], a.mean[ia], a.cov[ia], b.tangent[ib], b.mean[ib], b.cov[ib])
+    log_prior = a.log_weight[ia] + b.log_weight[ib] - a.log_z[ia] - b.log_z[ib]
+    return sides, log_prior, _mean_rotations(*sides)
+
+
+def _first_round_scores(a: MPG, b: MPG, k: np.ndarray, chunk: int) -> np.ndarray:
+    """Gating scores of the flat pairs ``k`` after the first Gauss–Newton round (log mass with
+    the prior, ``-inf`` where not finite), the number :func:`_gauss_newton` gates on,
+    computed ``chunk`` pairs at a time."""
+    score = np.empty(len(k))
+    for s in range(0, len(k), chunk):
+        sides, log_prior, geo = _chunk_sides(a, b, k[s : s + chunk])
+        m, P, lm, _ = _gn_product(_start_from(*geo, long_way=False), _sides(*sides))
+        score[s : s + len(lm)] = np.where(_finite(m, P, lm), lm + log_prior, -np.inf)
+    return score
+
+
+def _gate_pairs(a: MPG, b: MPG, gate: float, chunk: int) -> tuple[np.ndarray, float]:
+    """The flat pairs that pass the gate as in one batch, and the best first-round score.
+
+    Every pair's whole product is bounded first from the angle between its mean rotations
+    (:func:`_bound_from`, a few flops per pair): the first-round scores of the 1024 best
+    bounded pairs give a floor for the best score, and only pairs whose bound reaches that
+    floor − ``gate`` get a first round (two random 3000-component mixtures: a few thousand of
+    9 million). Returns ``(keep, top)``; ``top = -inf`` when no pair is finite.
+    """
+    n = len(a) * len(b)
+    ca, cb = _bound_constants(a.mean, a.cov), _bound_constants(b.mean, b.cov)
+    lt_a, lt_b = (np.linalg.eigvalsh(m.cov[:, 3:, 3:])[:, -1] for m in (a, b))
+    qa, qb = _mean_rotation(a.tangent, a.mean), _mean_rotation(b.tangent, b.mean)
+    lpa, lpb = a.log_weight - a.log_z, b.log_weight - b.log_z
+    bound = np.empty(n)
+    for s in range(0, n, chunk):
+        ia, ib = np.divmod(np.arange(s, min(n, s + chunk)), len(b))
+        cos = np.abs((qa[ia] * qb[ib]).sum(axis=1))
+        theta = 2.0 * np.arccos(np.minimum(cos, 1.0))
+        dist = np.sqrt(((a.mean[ia, 3:] - b.mean[ib, 3:]) ** 2).sum(axis=1))
+        sa, sb, lp = [c[ia] for c in ca], [c[ib] for c in cb], lpa[ia] + lpb[ib]
+        bound[s : s + len(ia)] = np.minimum(
+            _bound_from(theta, lp, sa, sb),
+            _translation_bound(theta, dist, lp, sa, sb, lt_a[ia], lt_b[ib]),
+        )
+    bound = np.where(np.isnan(bound), np.inf, bound)  # no bound: a first round decides
+    n_first = min(n, _GATE_PROBE)
+    first = np.argpartition(-bound, n_first - 1)[:n_first]
+    score0 = _first_round_scores(a, b, first, chunk)
+    top = float(np.max(score0, initial=-np.inf))
+    cand = np.union1d(np.nonzero(bound >= top - gate)[0], first[np.isfinite(score0)])
+    del bound
+    score = _first_round_scores(a, b, cand, chunk)
+    top = float(np.max(score, initial=top))
+    return cand[score >= top - gate], top
+
+
+def _shrink(parts: list, reduce_kw: dict) -> tuple[list, float, Box | None]:
+    """Merge accumulated pair products (``[(t, m, c, lw), ...]``, absolute log weights) with
+    the reduction's merge and cap, no pruning (the weights are not normalized yet): mass is
+    kept, in the components or, for the cap's far-away ones, as uniform mass. Returns the
+    merged parts, that uniform mass (log) and the box the reduction gave it."""
+    from .reduction import reduce as reduce_fn
+
+    t, m, c, lw = (np.concatenate(col) for col in zip(*parts, strict=True))
+    keep = np.isfinite(lw)
+    t, m, c = recenter_arrays(t[keep], m[keep], c[keep])  # as fuse does before reducing
+    lw = lw[keep]
+    total = float(logsumexp(lw))
+    kw = {**reduce_kw, "prune_mass": 0.0, "min_weight": 0.0}
+    r = reduce_fn(MPG(t, m, c, lw - total, -np.inf, None, {}), **kw)
+    merged = [(r.tangent, r.mean, r.cov, r.log_weight + total)]
+    return merged, r.uniform_log_weight + total, r.box
+
+
+def _chunked_pair_parts(a, b, iterations, gate, floor, chunk, reduce_kw):
+    """:func:`_pair_parts` ``chunk`` pairs at a time, for products too large for one batch.
+
+    The pairs that survive the gate in one batch survive it here (:func:`_gate_pairs`), and
+    each chunk of survivors is fused as in one batch; second modes are searched against the
+    best first-round score. Whenever more than ``chunk`` products have accumulated they are
+    merged (:func:`_shrink`), so memory stays bounded by the chunk (and a float per pair).
+    Returns the parts, the log mass moved to the uniform by merging (``-inf`` if none) and
+    its box (or ``None``).
+    """
+    _input_log_z(a, b)
+    keep, top = _gate_pairs(a, b, gate, chunk)
+    if top == -np.inf:
+        return [], -np.inf, None
+    best = max(floor, top)
+    parts, n_parts, lu_extra, box_extra = [], 0, -np.inf, None
+    for s in range(0, len(keep), chunk):
+        sides, log_prior, geo = _chunk_sides(a, b, keep[s : s + chunk])
+        pre = _sides(*sides)
+        start = _start_from(*geo, long_way=False)
+        tp, m, P, log_mass, _ = _fuse_pairs(*sides, iterations, log_prior, np.inf, start, pre)
+        parts.append((tp, m, P, log_prior + log_mass))
+        second = _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate, pre,
+                               best)  # fmt: skip
+        if second is not None:
+            parts.append(second)
+        n_parts += len(tp) + (0 if second is None else len(second[3]))
+        if n_parts > chunk:
+            parts, lu_s, box_s = _shrink(parts, reduce_kw)
+            n_parts = len(parts[0][3])
+            if lu_s > -np.inf:
+                lu_extra = float(np.logaddexp(lu_extra, lu_s))
+                box_extra = (
+                    box_s
+                    if box_extra is None
+                    else Box(np.minimum(box_extra.lo, box_s.lo), np.maximum(box_extra.hi, box_s.hi))
+                )
+    return parts, lu_extra, box_extra
+
+
 def _input_log_z(a: MPG, b: MPG) -> None:
     """Cache ``log Z`` of both inputs, computed in one :func:`log_normalizer` call."""
     rows = [m for m in (a, b) if "log_z" not in m._cache and len(m)]
@@ -536,7 +695,13 @@ def _uniform_uniform(a: MPG, b: MPG, log_v: tuple) -> tuple[float, Box | None]:
 
 
 def fuse(
-    a: MPG, b: MPG, *, iterations: int = 3, reduce: bool | dict = True, gate: float = DEFAULT_GATE
+    a: MPG,
+    b: MPG,
+    *,
+    iterations: int = 3,
+    reduce: bool | dict = True,
+    gate: float = DEFAULT_GATE,
+    chunk_pairs: int = DEFAULT_CHUNK_PAIRS,
 ) -> MPG:
     """Normalized product of two pose mixtures: the posterior of independent evidence.
 
@@ -552,7 +717,15 @@ def fuse(
     reduce
         ``True`` (default) reduces the result with the default settings of
         :func:`mpgpose.mpg.reduction.reduce`; a dict passes its own settings; ``False`` keeps
-        all pair products.
+        all pair products (up to ``chunk_pairs / 4`` of them in chunked products, see there).
+    chunk_pairs
+        Most component pairs fused in one batch (memory about 6 kB per pair: 380 MB at the
+        default 65536, two 256-component mixtures). Larger products are fused in chunks of
+        a quarter of this many pairs (below 512 MB traced at the default), every pair gated
+        as in one batch; whenever more than that many products have accumulated they are
+        merged and capped as the reduction does (its settings, no pruning: the mass is
+        kept, the cap's far-away products go to the uniform), so ``reduce=False`` keeps all
+        products only up to that many.
 
     Returns
     -------
@@ -570,7 +743,17 @@ def fuse(
     with np.errstate(all="ignore"):
         u_parts = _uniform_parts(a, b, log_v)
         floor = max([lu] + [float(np.max(p[3])) for p in u_parts if len(p[3])])
-        parts = _pair_parts(a, b, iterations, gate, floor) + u_parts
+        if len(a) * len(b) <= chunk_pairs:
+            parts = _pair_parts(a, b, iterations, gate, floor) + u_parts
+        else:
+            reduce_kw = reduce if isinstance(reduce, dict) else {}
+            parts, lu_extra, box_extra = _chunked_pair_parts(
+                a, b, iterations, gate, floor, max(1, int(chunk_pairs) // 4), reduce_kw
+            )
+            parts += u_parts
+            if lu_extra > -np.inf:
+                lu = float(np.logaddexp(lu, lu_extra))
+                box = box_extra if box is None else box
     if parts:
         tangent, mean, cov, lw = (np.concatenate(col) for col in zip(*parts, strict=True))
         keep = np.isfinite(lw)
