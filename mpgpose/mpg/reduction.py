@@ -236,8 +236,12 @@ def _cap_labels(m: MPG, cap: int, far_sd: float) -> np.ndarray:
     # component's own weight alone a heavy singleton outranks a mode of many light components.
     far_cost = far_sd**2 * c.w
     while len(seeds) < cap:
-        loose = np.where(best >= far_cost, c.w, 0.0)  # not held by any seed so far
-        nxt = int(np.argmax(np.minimum(best, far_sd**2 * (cells.mass(loose) + c.w))))
+        loose = best >= far_cost  # not held by any seed so far
+        prio = best
+        if loose.any():
+            held_not = cells.mass(np.where(loose, c.w, 0.0))
+            prio = np.minimum(best, far_sd**2 * (held_not + c.w))
+        nxt = int(np.argmax(prio))
         if best[nxt] <= 0.0:
             break
         cost = c.bound(nxt)
