@@ -254,7 +254,10 @@ def _peak_mb(fn) -> float:
 
 def bench_scaling(rng):
     """Issue 12 scale: fuse K x K overlapping mixtures with default settings (reduction on),
-    time and peak traced memory, ratio to one batched 6x6 solve of K² systems (same process).
+    time and peak traced memory, ratio to one batched 6x6 solve of K² systems (same process),
+    and the split: the pairwise fusion alone (``reduce=False``) and the reduction of its
+    product alone, each as a ratio to the same solve. ``K64_reduction_kl``: KL(unreduced ||
+    reduced) by Monte Carlo over the unreduced 64 x 64 product (20,000 draws).
     Before (measured once, tracemalloc): reducing the 64 x 64 product took 16.7 s with a 6.5 GB
     traced peak (the all-pairs merge table)."""
     out = {}
@@ -265,10 +268,20 @@ def bench_scaling(rng):
         S = np.array([np.eye(6) * 2 + 0.1] * (K * K))
         b = np.ones((K * K, 6, 1))
         t_solve = median_time(lambda S=S, b=b: np.linalg.solve(S, b), 5)
-        t_fuse = median_time(lambda A=A, B=B: mp.fuse(A, B), 3 if K <= 64 else 1)
+        rep = 3 if K <= 64 else 1
+        t_fuse = median_time(lambda A=A, B=B: mp.fuse(A, B), rep)
+        t_pairs = median_time(lambda A=A, B=B: mp.fuse(A, B, reduce=False), rep)
+        F = mp.fuse(A, B, reduce=False)
+        t_reduce = median_time(lambda F=F: mp.reduce(F), rep)
         out[f"K{K}_fuse_ms"] = 1e3 * t_fuse
         out[f"K{K}_ratio_to_solve"] = t_fuse / t_solve
+        out[f"K{K}_pairs_only_ratio"] = t_pairs / t_solve
+        out[f"K{K}_reduce_only_ratio"] = t_reduce / t_solve
         out[f"K{K}_peak_MB"] = _peak_mb(lambda A=A, B=B: mp.fuse(A, B))
+        out[f"K{K}_reduce_peak_MB"] = _peak_mb(lambda F=F: mp.reduce(F))
+        if K == 64:
+            q, t, _ = F.sample(20_000, rng)
+            out["K64_reduction_kl"] = float(np.mean(F.log_pdf(q, t) - mp.reduce(F).log_pdf(q, t)))
     K = 10_000
     t = mp.geometry.from_chart(np.array([1.0, 0, 0, 0]), rng.normal(0, 0.3, (K, 3)))
     mean = np.zeros((K, 6))
@@ -279,6 +292,9 @@ def bench_scaling(rng):
     big.chol  # noqa: B018
     out["reduce_10000_to_64_s"] = median_time(lambda: mp.reduce(big), 3)
     out["reduce_10000_peak_MB"] = _peak_mb(lambda: mp.reduce(big))
+    # a continuum 64 seeds cannot cover (each holds what lies within 4 sd): the rest goes to
+    # the uniform, not into a far-away seed
+    out["reduce_10000_uniform_weight"] = mp.reduce(big).uniform_weight
     return out
 
 
