@@ -157,7 +157,7 @@ class _Capper:
     def bound(self, s: int) -> np.ndarray:
         """``U(i,s)`` for every component ``i`` ``(K,)``; 0 for the seed, inf where undefined."""
         d = self.deviation(s)
-        A = np.linalg.inv(self.m.cov[s])
+        A = la.inv_nan(self.m.cov[s : s + 1])[0]  # the bare gufunc: no per-call checks
         with np.errstate(invalid="ignore", over="ignore"):
             tr = _matmul_cols((A[_IU] * self.off)[None], self.covT)[0]
             q = tr + np.sum(_matmul_cols(A, d) * d, axis=0)
