@@ -8,7 +8,7 @@ Run: ``.venv/bin/python benchmarks/realdata_lmo.py [--work out/bench_lmo] [--var
    ``mpgpose teach WORK/models`` (renders only: the real frame is not used for teaching);
 2. ``mpgpose estimate DATASET/test/000002 --model WORK/models --gt-boxes --config C`` for each
    variant: ``default`` = no setting (``features: auto``: SIFT, plus oriented points where SIFT
-   finds fewer than 8 matches), ``op`` = ``features: [oriented_points]``, ``sift_op`` =
+   finds fewer than 3 matches), ``op`` = ``features: [oriented_points]``, ``sift_op`` =
    ``[sift, oriented_points]``,
    ``sift`` = ``[sift]``, ``op_nocheck`` = ``op`` with the estimator's depth check off
    (``depth_check: {enabled: false}``);

@@ -28,7 +28,7 @@ features: [auto]            # [non-empty list of strings from sift | oriented_po
                             # points | auto, each once] sources fused for every object (merged,
                             # most distinctive first), or [auto] (alone; also written auto):
                             # per object and frame, sift when the model has taught descriptors,
-                            # plus oriented_points when sift finds fewer than 8 matches in the
+                            # plus oriented_points when sift finds fewer than 3 matches in the
                             # object's region and the region has depth; never oriented_points
                             # without a region (--gt-boxes / --detections): its search would
                             # cover the whole image. Each object's mixture.json meta records the

@@ -28,11 +28,13 @@ The rule (docs/estimate.md, "Sources chosen by themselves"), for one object in o
 The choice and its reason are returned as a :class:`SourceChoice` and recorded in each
 object's ``mixture.json`` meta (``sources``).
 
-Why :data:`MIN_SIFT_MATCHES` = 8: measured over every (object, frame) of data_samples
-(saltbox_rgbd, saltbox_stereo, can_rgbd), LM-O scene 2 image 3 and the 100 generated frames of
-``benchmarks/pipeline.py`` with GT boxes (docs/estimate.md gives the table): SIFT alone was
-right (MSSD <= 0.1 d) on every instance with 8 or more matches in its region, and wrong on most
-with fewer.
+Why :data:`MIN_SIFT_MATCHES` = 3: measured with GT boxes over 118 (object, frame) instances
+of five sets (the 100 generated frames of ``benchmarks/pipeline.py``, data_samples saltbox_rgbd,
+saltbox_stereo and can_rgbd, LM-O scene 2 image 3; docs/estimate.md gives the table), SIFT
+alone was right (MSSD <= 0.1 d) on all 94 instances with 3 or more matches in the region, on 7
+of 11 with 1-2 and on none of 13 with 0. Adding oriented points where SIFT had 3-7 matches
+changed no result (15 of 15 right either way; one GT fewer inside the 90 % region) at
+10-20 times the time.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ AUTO = "auto"
 AUTO_CANDIDATES = ("sift", "oriented_points")
 # fewer SIFT matches of an object in its region than this: the SIFT evidence is weak (measured,
 # module docstring)
-MIN_SIFT_MATCHES = 8
+MIN_SIFT_MATCHES = 3
 # the region has depth when at least this fraction of its pixels has a finite depth
 MIN_DEPTH_FRACTION = 0.05
 
