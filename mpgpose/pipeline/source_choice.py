@@ -21,9 +21,9 @@ The rule (docs/estimate.md, "Sources chosen by themselves"), for one object in o
    (the few matches keep their say where they are right; the depth check and the verification
    weigh them against the depth where they are not).
 3. **Edges** and bare **points** are never chosen by auto: measured on data_samples/
-   saltbox_rgbd, edges added to SIFT change the errors by < 0.1 mm at twice the time, and alone
-   they are worse than oriented points on the same regions; points repeat SIFT's matches
-   (docs/estimate.md). List them explicitly to use them.
+   saltbox_rgbd, edges added to SIFT change the median errors by at most 0.1 mm at about twice
+   the time, and alone they reach MSSD recall 0.50 on its GT boxes; points repeat SIFT's
+   matches (docs/estimate.md). List them explicitly to use them.
 
 The choice and its reason are returned as a :class:`SourceChoice` and recorded in each
 object's ``mixture.json`` meta (``sources``).
