@@ -55,6 +55,34 @@ def test_oriented_points_find_lmo_objects_from_depth(obj_id):
     assert err < 0.1 * info.diameter, f"MSSD {err * 1000:.1f} mm"
 
 
+def test_default_configuration_chooses_depth_for_an_untextured_lmo_object():
+    """``features: auto`` (the default) on the real frame: a model without taught descriptors
+    gets oriented points (its GT box has depth), the choice is recorded in the meta, and the
+    driller is found (MSSD < 0.1 d, the same reference as above)."""
+    from mpgpose.evaluation.metrics import mssd, symmetry_transformations
+    from mpgpose.io.bop import read_models_info
+    from mpgpose.objects.mesh import load_mesh
+    from mpgpose.objects.model import ObjectModel
+    from mpgpose.pipeline.config import EstimateConfig
+    from mpgpose.pipeline.estimator import estimate_object
+    from mpgpose.pipeline.frames import SceneFrames
+
+    obj_id = 8
+    sf = SceneFrames(SCENE, 2, gt_boxes=True)
+    frame = sf.load(3, [obj_id]).frame
+    info = read_models_info(REAL / "models" / "models_info.json")[obj_id]
+    mesh = load_mesh(REAL / "models" / f"obj_{obj_id:06d}.ply", unit="mm")
+    model = ObjectModel(obj_id, mesh, info, features=None, edges=None)
+    est = estimate_object(frame, model, EstimateConfig())
+    src = est.mixture.meta["sources"]
+    assert src["rule"] == "auto" and src["chosen"] == ["oriented_points"], src
+    gt = next(p for p in sf.gt[3] if p.obj_id == obj_id)
+    U, _, Vt = np.linalg.svd(gt.R_cam_obj)
+    R, t = _mode(est.mixture)
+    err = mssd(R, t, U @ Vt, gt.t_cam_obj, mesh.vertices, *symmetry_transformations(info))
+    assert err < 0.1 * info.diameter, f"MSSD {err * 1000:.1f} mm"
+
+
 @pytest.mark.slow
 def test_lmo_cli_eight_objects_at_least_half_within_mssd_tenth(tmp_path):
     from mpgpose.cli.main import app
