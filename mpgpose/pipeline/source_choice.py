@@ -1,6 +1,6 @@
 """``features: auto``: which feature sources one object's evidence comes from, per frame.
 
-The rule (docs/estimate.md, "Sources chosen by themselves"), for one object in one frame:
+The rule (docs/estimate.md, "`features: auto`"), for one object in one frame:
 
 1. **SIFT** when the model has taught descriptors (``model.features`` non-empty): texture, where
    the object has it, tells apart the poses its shape cannot (a box turned 180°, a can about
@@ -12,7 +12,7 @@ The rule (docs/estimate.md, "Sources chosen by themselves"), for one object in o
    * the frame has depth there: at least :data:`MIN_DEPTH_FRACTION` of the region's pixels
      with a finite depth (RGB-D, or stereo depth), and
    * the object has a region (``--gt-boxes``, ``--detections``, masks): without one, the
-     oriented-point search runs over the whole image (about 120 s a frame on
+     oriented-point search runs over the whole image (reported at about 120 s a frame on
      data_samples/can_rgbd instead of a few seconds) and its hypotheses are those of every
      surface in view, so auto skips it and says so (list ``oriented_points`` explicitly to
      run it anyway).
