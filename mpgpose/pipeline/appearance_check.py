@@ -43,6 +43,7 @@ import time
 import numpy as np
 
 from ..geometry.quaternion import matrix_to_quat, quat_to_matrix
+from ..objects.model import model_cached
 from ..perception.guided_matching import guided_match, predict_features
 from ..perception.sift import detect_sift, root_sift
 from ..sensors.depth_check import component_poses
@@ -68,7 +69,7 @@ def projected_sd_px(
     z = np.maximum(p[..., 2], 1e-6)
     uv = np.stack([K[0, 0] * p[..., 0] / z, K[1, 1] * p[..., 1] / z], axis=-1).reshape(7, M, -1, 2)
     J = np.moveaxis((uv[1:] - uv[0]) / step, 0, -1)  # (M, N, 2, 6)
-    S = np.einsum("mnai,mij,mnbj->mnab", J, cov, J)
+    S = J @ cov[:, None] @ np.swapaxes(J, -1, -2)  # (M, N, 2, 2); matmul: a 3-operand einsum
     a, b, c = S[..., 0, 0], S[..., 1, 1], S[..., 0, 1]
     lam = 0.5 * (a + b) + np.sqrt(0.25 * (a - b) ** 2 + c**2)
     return np.sqrt(np.maximum(lam, 0.0))
@@ -102,7 +103,7 @@ class AppearanceCheck:
     """
 
     def __init__(self, frame: Frame, model, cfg: EstimateConfig, keypoints=None):
-        self.frame, self.feats, self.cfg = frame, model.features, cfg
+        self.frame, self.feats, self.cfg, self.model = frame, model.features, cfg, model
         self._given = keypoints
         self._kp = None
         self._taught = None
@@ -118,7 +119,9 @@ class AppearanceCheck:
             else:
                 xy, desc = self._given.xy, self._given.desc
             self._kp = (xy, root_sift(desc))
-            self._taught = root_sift(self.feats.descriptors)
+            # the taught side once per model (every frame reuses it)
+            self._taught = model_cached(self.model, "_appearance_root_sift", None,
+                                        lambda: root_sift(self.feats.descriptors))  # fmt: skip
         return self._kp
 
     def counts(
@@ -133,7 +136,9 @@ class AppearanceCheck:
                                 self.frame.K, self.frame.depth, self.cfg.depth_check.tol_m,
                                 a.size_bins_px[0])  # fmt: skip
         m_idx, n_idx = np.nonzero(pred.expected)
-        sd = projected_sd_px(tangent, mean, cov, f.positions, self.frame.K)[m_idx, n_idx]
+        used = np.unique(n_idx)  # only the features some mode expects: the sd is the hot spot
+        sd = projected_sd_px(tangent, mean, cov, f.positions[used], self.frame.K)
+        sd = sd[m_idx, np.searchsorted(used, n_idx)]
         radius = np.clip(a.radius_sd * sd, a.min_radius_px, a.max_radius_px)
         matched, _ = guided_match(pred.uv[m_idx, n_idx], radius, None, self._taught[n_idx],
                                   xy, None, desc, a.max_desc_dist)  # fmt: skip
