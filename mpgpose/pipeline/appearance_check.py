@@ -69,7 +69,7 @@ def projected_sd_px(
     z = np.maximum(p[..., 2], 1e-6)
     uv = np.stack([K[0, 0] * p[..., 0] / z, K[1, 1] * p[..., 1] / z], axis=-1).reshape(7, M, -1, 2)
     J = np.moveaxis((uv[1:] - uv[0]) / step, 0, -1)  # (M, N, 2, 6)
-    S = J @ cov[:, None] @ np.swapaxes(J, -1, -2)  # (M, N, 2, 2); matmul: a 3-operand einsum
+    S = J @ cov[:, None] @ np.swapaxes(J, -1, -2)  # (M, N, 2, 2) (a 3-operand einsum was slow)
     a, b, c = S[..., 0, 0], S[..., 1, 1], S[..., 0, 1]
     lam = 0.5 * (a + b) + np.sqrt(0.25 * (a - b) ** 2 + c**2)
     return np.sqrt(np.maximum(lam, 0.0))
@@ -77,9 +77,13 @@ def projected_sd_px(
 
 def indistinguishable(uv: np.ndarray, resolution_px: float) -> np.ndarray:
     """``(M, M)`` bool: modes linked by a chain of modes whose predicted pixels ``uv (M, N, 2)``
-    lie, in the median over the features, within ``resolution_px`` of each other."""
-    d = np.linalg.norm(uv[:, None] - uv[None, :], axis=-1)  # (M, M, N); NaN behind the camera
+    lie, in the median over the features, within ``resolution_px`` of each other (every mode
+    with itself). At most ~256 evenly spaced features are compared: (M, M, N) pairs of pixels
+    for thousands of features would cost more than the matching, for the same median."""
+    sub = uv[:, :: max(1, uv.shape[1] // 256)]
+    d = np.linalg.norm(sub[:, None] - sub[None, :], axis=-1)  # (M, M, n); NaN behind the camera
     near = np.median(np.where(np.isfinite(d), d, np.inf), axis=-1) <= resolution_px
+    near |= np.eye(len(uv), dtype=bool)
     for _ in range(max(1, int(np.ceil(np.log2(max(len(uv), 2)))))):  # transitive closure
         near = near | ((near.astype(np.int64) @ near.astype(np.int64)) > 0)
     return near
