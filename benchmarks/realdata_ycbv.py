@@ -26,6 +26,9 @@ renders give SIFT nothing):
 - ``op_calibrated``: ``op`` with ``mpgpose calibrate``'s overlay
   (``configs/calibrated/kinect_rgbd.yaml``, fitted on these frames): in-sample, not a result; the
   leave-one-scene-out coverage is in docs/calibrate.md.
+- ``op_calibrated_notwins``, ``op_notwins``: ``op_calibrated`` and ``op`` with
+  ``twins: {enabled: false}``: without the twins step (pipeline/twins.py), for a comparison on
+  the same code.
 
 For each dataset and variant: ``mpgpose estimate SCENE --model MODELS --gt-boxes --config C``,
 ``mpgpose evaluate OUT --dataset SCENE --models MODELS --seed 0 --min-visib 0``, and a
@@ -69,6 +72,12 @@ def overlay_body(path: Path) -> str:
     return "".join(ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#"))
 
 
+NO_TWINS = "twins: {enabled: false}\n"
+# variants without taught SIFT give the appearance check (pipeline/appearance_check.py) nothing
+# to look for; off, it cannot fail there (2026-12-21: NaN weights on YCB-V scene 2 image 1 with
+# no taught feature, "mixture has no positive weight")
+NO_APPEARANCE = "appearance: {enabled: false}\n"
+
 #: name -> (estimate overlay, which real frames SIFT is taught from: none | other | all,
 #: shape features stored with the taught model)
 VARIANTS = {
@@ -79,7 +88,10 @@ VARIANTS = {
     "sift_op_otherframe": ("features: [sift, oriented_points]\n", "otherframe", True),
     # mpgpose calibrate's overlay, fitted on these same frames: in-sample (its
     # leave-one-scene-out figures are in docs/calibrate.md)
-    "op_calibrated": (overlay_body(CALIBRATED), "none", True),
+    "op_calibrated": (overlay_body(CALIBRATED) + NO_APPEARANCE, "none", True),
+    # the same without the twins step (pipeline/twins.py): what the twins change, same tree
+    "op_calibrated_notwins": (overlay_body(CALIBRATED) + NO_APPEARANCE + NO_TWINS, "none", True),
+    "op_notwins": ("features: [oriented_points]\n" + NO_APPEARANCE + NO_TWINS, "none", True),
 }
 TEACH_ARGS = ("--views", 0, "--no-edges", "--no-progress")
 
