@@ -173,3 +173,17 @@ def test_stereo_sample_tie_is_decided_by_appearance():
     assert wrong_off > 0.3 and abs(right_off - wrong_off) < 0.02  # the tie
     right_on, wrong_on = out[True]
     assert right_on > 0.6 and wrong_on < 0.05
+
+
+def test_model_without_taught_features_changes_nothing():
+    model, frame, gt = _rgbd_sample()
+    model.features = model.features.subset(np.zeros(len(model.features), bool))
+    q = np.stack([matrix_to_quat(gt.R_cam_obj)] * 2)
+    mean = np.zeros((2, 6))
+    mean[:, 3:] = gt.t_cam_obj
+    mean[1, 3] += 0.05
+    cov = np.repeat(np.eye(6)[None] * 1e-6, 2, 0)
+    chk = AppearanceCheck(frame, model, EstimateConfig())
+    assert np.array_equal(chk.log_factor(q, mean, cov), [0.0, 0.0])
+    # the near-mode grouping alone: every mode is its own group even with nothing to compare
+    assert np.array_equal(indistinguishable(np.zeros((3, 0, 2)), 3.0), np.eye(3, dtype=bool))

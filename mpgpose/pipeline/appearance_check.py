@@ -80,6 +80,8 @@ def indistinguishable(uv: np.ndarray, resolution_px: float) -> np.ndarray:
     lie, in the median over the features, within ``resolution_px`` of each other (every mode
     with itself). At most ~256 evenly spaced features are compared: (M, M, N) pairs of pixels
     for thousands of features would cost more than the matching, for the same median."""
+    if uv.shape[1] == 0:  # no features: nothing links two modes
+        return np.eye(len(uv), dtype=bool)
     sub = uv[:, :: max(1, uv.shape[1] // 256)]
     d = np.linalg.norm(sub[:, None] - sub[None, :], axis=-1)  # (M, M, n); NaN behind the camera
     near = np.median(np.where(np.isfinite(d), d, np.inf), axis=-1) <= resolution_px
@@ -157,11 +159,12 @@ class AppearanceCheck:
 
     def log_factor(self, tangent: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """``(M,)`` term added to each component's log weight (module docstring): tempered log
-        likelihood ratio minus the largest one; zeros for fewer than two components."""
+        likelihood ratio minus the largest one; zeros for fewer than two components or a model
+        without taught features."""
         M = len(mean)
         a = self.cfg.appearance
-        if M < 2 or not a.enabled or a.weight == 0:
-            return np.zeros(M)
+        if M < 2 or not a.enabled or a.weight == 0 or not len(self.feats):
+            return np.zeros(M)  # nothing to compare, or nothing taught to look for
         t0 = time.perf_counter()
         expected, hits, uv = self.counts(tangent, mean, cov)
         lr_hit, lr_miss = bin_log_ratios(a.p_detect, a.p_false)
