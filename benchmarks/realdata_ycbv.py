@@ -3,7 +3,7 @@
 Run: ``.venv/bin/python benchmarks/realdata_ycbv.py [--work out/bench_ycbv] [--variants op,sift_op]
 [--datasets ycbv,lmo] [--force]`` (needs ``../shared/realdata``; output also written to
 ``benchmarks/realdata_ycbv_latest.txt``). Finished runs in WORK are reused (``estimate``
-resumes); ``--force`` recomputes them.
+resumes) when they ran the variant's current overlay; ``--force`` recomputes them.
 
 A **variant** is a configuration overlay for ``mpgpose estimate --config`` plus how its models
 are taught (``mpgpose teach MODELS --views 0 --no-edges`` always: the meshes carry no texture, so
@@ -142,9 +142,13 @@ def run_one(work: Path, variant: str, scene: Path, models: Path, force: bool) ->
     cfg = work / f"{variant}.yaml"
     cfg.write_text(VARIANTS[variant][0])
     out = work / "runs" / variant / models.name / scene.name
-    if force:
+    # a finished run is reused only if it ran this variant's overlay (a variant that reads a
+    # file, op_calibrated, changes when the file does)
+    ran = out / "bench_config.yaml"
+    stale = not ran.is_file() or ran.read_text() != cfg.read_text()
+    if force or stale:
         shutil.rmtree(out, ignore_errors=True)
-    if not (out / "evaluation.csv").is_file() or force:
+    if not (out / "evaluation.csv").is_file():
         # other work changes the tree while the benchmark runs: record what each run ran on
         head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, text=True,
                               capture_output=True).stdout.strip()  # fmt: skip
@@ -157,6 +161,7 @@ def run_one(work: Path, variant: str, scene: Path, models: Path, force: bool) ->
             "--min-visib", 0, "--quiet", quiet=True)  # fmt: skip
         if not (out / "bench_code.txt").is_file():  # kept when only evaluate was redone
             (out / "bench_code.txt").write_text(stamp + "\n")
+        ran.write_text(cfg.read_text())
     return out
 
 
