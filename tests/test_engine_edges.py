@@ -232,8 +232,10 @@ def test_inverse_twice_gives_back_a_half_uniform_mixture():
     [
         (4, 0.5, 0.02),
         (5, 0.5, 0.02),
-        pytest.param(10, 0.5, 0.02, marks=pytest.mark.slow),  # 60 s; 10 deg / 1 m below covers it
-        (10, 1.0, 0.02),  # measured 0.005-0.007 (grid to 3 sd, 25 pieces per axis)
+        # the edge (10 deg, up to 1 m): 60-85 s each on 2 cores, so in the slow run
+        pytest.param(10, 0.5, 0.02, marks=pytest.mark.slow),
+        # measured 0.005-0.007 (grid to 3 sd, 25 pieces per axis)
+        pytest.param(10, 1.0, 0.02, marks=pytest.mark.slow),
     ],
 )
 def test_composition_with_a_lever_arm(rot_deg, lever_m, max_kl):

@@ -268,7 +268,8 @@ def test_depth_only_posterior_keeps_every_pose_the_shape_cannot_tell_apart(rende
     """Depth sees the box's shape, not its print: the four poses related by its half turns
     explain the depth equally well, and the posterior keeps one mode at each (weights near
     1/4), each within 2 degrees and 3 mm of the true pose's twin. Without the shape's
-    symmetries one of them takes most of the weight (the test's power)."""
+    symmetries (and without the twins step) one of them takes most of the weight (the test's
+    power)."""
     from mpgpose.pipeline.config import EstimateConfig
     from mpgpose.pipeline.estimator import estimate_object
 
@@ -290,7 +291,10 @@ def test_depth_only_posterior_keeps_every_pose_the_shape_cannot_tell_apart(rende
     sym = modes(EstimateConfig(features=["oriented_points"]))
     assert sorted(j for _, j, _, _ in sym) == [0, 1, 2, 3]
     assert all(0.2 <= w <= 0.3 and rot < 2.0 and dt < 0.003 for w, _, rot, dt in sym)
-    plain = modes(EstimateConfig(features=["oriented_points"], shape_symmetry={"enabled": False}))
+    # the twins step (pipeline/twins.py) would add the half-turn twins back after reasoning:
+    # off too, so this checks what the shape symmetries in the reasoning contribute
+    plain = modes(EstimateConfig(features=["oriented_points"], shape_symmetry={"enabled": False},
+                                 twins={"enabled": False}))  # fmt: skip
     assert plain[0][0] > 0.5
 
 
