@@ -185,5 +185,8 @@ def test_model_without_taught_features_changes_nothing():
     cov = np.repeat(np.eye(6)[None] * 1e-6, 2, 0)
     chk = AppearanceCheck(frame, model, EstimateConfig())
     assert np.array_equal(chk.log_factor(q, mean, cov), [0.0, 0.0])
+    model.features = None  # a mesh-only model (ObjectModel(..., features=None)), as on LM-O
+    chk = AppearanceCheck(frame, model, EstimateConfig())
+    assert np.array_equal(chk.log_factor(q, mean, cov), [0.0, 0.0])
     # the near-mode grouping alone: every mode is its own group even with nothing to compare
     assert np.array_equal(indistinguishable(np.zeros((3, 0, 2)), 3.0), np.eye(3, dtype=bool))

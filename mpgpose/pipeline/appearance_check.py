@@ -160,10 +160,10 @@ class AppearanceCheck:
     def log_factor(self, tangent: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
         """``(M,)`` term added to each component's log weight (module docstring): tempered log
         likelihood ratio minus the largest one; zeros for fewer than two components or a model
-        without taught features."""
+        without taught features (``model.features`` empty or ``None``, as for a mesh-only model)."""
         M = len(mean)
         a = self.cfg.appearance
-        if M < 2 or not a.enabled or a.weight == 0 or not len(self.feats):
+        if M < 2 or not a.enabled or a.weight == 0 or self.feats is None or not len(self.feats):
             return np.zeros(M)  # nothing to compare, or nothing taught to look for
         t0 = time.perf_counter()
         expected, hits, uv = self.counts(tangent, mean, cov)
