@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry.camera import project
+
 
 @dataclass
 class PredictedFeatures:
@@ -77,8 +79,8 @@ def predict_features(
     n = np.einsum("mij,nj->mni", R_cam_obj, normals)
     z = p[..., 2]
     zs = np.where(z > 1e-6, z, np.nan)
-    u = K[0, 0] * p[..., 0] / zs + K[0, 2]
-    v = K[1, 1] * p[..., 1] / zs + K[1, 2]
+    # the one camera model (skew included); NaN pixels for points behind the camera
+    u, v = np.moveaxis(project(K, np.where((z > 1e-6)[..., None], p, np.nan)), -1, 0)
     # cos of the angle between the outward normal and the ray back to the camera
     cos_view = -np.sum(n * p, axis=-1) / np.maximum(np.linalg.norm(p, axis=-1), 1e-12)
     size_px = scales[None, :] * K[0, 0] / zs

@@ -42,6 +42,7 @@ import time
 
 import numpy as np
 
+from ..geometry.camera import project
 from ..geometry.quaternion import matrix_to_quat, quat_to_matrix
 from ..objects.model import model_cached
 from ..perception.guided_matching import guided_match, predict_features
@@ -66,8 +67,8 @@ def projected_sd_px(
     ys[np.arange(1, 7), :, np.arange(6)] += step
     R, t = component_poses(np.tile(tangent, (7, 1)), ys.reshape(-1, 6))
     p = np.einsum("kij,nj->kni", R, positions) + t[:, None, :]
-    z = np.maximum(p[..., 2], 1e-6)
-    uv = np.stack([K[0, 0] * p[..., 0] / z, K[1, 1] * p[..., 1] / z], axis=-1).reshape(7, M, -1, 2)
+    p[..., 2] = np.maximum(p[..., 2], 1e-6)
+    uv = project(K, p).reshape(7, M, -1, 2)  # the one camera model (skew included)
     J = np.moveaxis((uv[1:] - uv[0]) / step, 0, -1)  # (M, N, 2, 6)
     S = J @ cov[:, None] @ np.swapaxes(J, -1, -2)  # (M, N, 2, 2) (a 3-operand einsum was slow)
     a, b, c = S[..., 0, 0], S[..., 1, 1], S[..., 0, 1]
