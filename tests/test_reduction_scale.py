@@ -27,6 +27,20 @@ def _random_spd(rng, scale):
     return (A @ A.T + np.eye(6)) * np.outer(scale, scale)
 
 
+def _cap_cost_and_runnalls(m, mu, P):
+    """Member 1 merged into seed 0 of the two-component ``m``: the cap's cost U (absolute
+    weights), the weights, member 1's share f, the merged covariance and Runnalls' bound B,
+    computed here from the moments."""
+    U = reduction._Capper(m).bound(0)[1] * m.weights.max()  # back to absolute weights
+    w = m.weights
+    f = w[1] / w.sum()
+    d = mu[1] - mu[0]
+    P_pair = f * P[1] + (1 - f) * P[0] + f * (1 - f) * np.outer(d, d)
+    ld = [np.linalg.slogdet(X)[1] for X in (P_pair, P[1], P[0])]
+    B = 0.5 * (w.sum() * ld[0] - w[1] * ld[1] - w[0] * ld[2])
+    return U, w, f, P_pair, B
+
+
 def test_merge_bound_is_above_runnalls_and_the_true_merge_kl():
     """U(i,s) = w_i KL(N_i||N_s) (the cap's cost) is >= Runnalls' bound B(i,s), which is >= the
     KL of the actual moment-matched merge (Monte Carlo); U -> B as w_i / w_s -> 0. Both
@@ -39,13 +53,7 @@ def test_merge_bound_is_above_runnalls_and_the_true_merge_kl():
         mu[1] = rng.standard_normal(6) * scale * (0.5 + trial)  # 0.5 .. 5.5 sd apart
         ws = np.array([1.0, rng.uniform(0.05, 1.0)])  # seed 0 the heavier
         m = mp.MPG.from_weights(np.tile([1.0, 0, 0, 0], (2, 1)), mu, P, ws / ws.sum())
-        U = reduction._Capper(m).bound(0)[1] * m.weights.max()  # back to absolute weights
-        w = m.weights
-        f = w[1] / w.sum()
-        d = mu[1] - mu[0]
-        P_pair = f * P[1] + (1 - f) * P[0] + f * (1 - f) * np.outer(d, d)
-        ld = [np.linalg.slogdet(X)[1] for X in (P_pair, P[1], P[0])]
-        B = 0.5 * (w.sum() * ld[0] - w[1] * ld[1] - w[0] * ld[2])
+        U, w, f, P_pair, B = _cap_cost_and_runnalls(m, mu, P)
         assert U >= B - 1e-12
         # KL(before || after) by Monte Carlo over the two-component mixture
         n = 40_000
@@ -67,13 +75,7 @@ def test_merge_bound_is_above_runnalls_and_the_true_merge_kl():
     mu = np.zeros((2, 6))
     mu[1] = scale * 2.0
     m = mp.MPG.from_weights(np.tile([1.0, 0, 0, 0], (2, 1)), mu, P, [1 - 1e-4, 1e-4])
-    U = reduction._Capper(m).bound(0)[1] * m.weights.max()
-    w = m.weights
-    f = w[1] / w.sum()
-    d = mu[1] - mu[0]
-    P_pair = f * P[1] + (1 - f) * P[0] + f * (1 - f) * np.outer(d, d)
-    ld = [np.linalg.slogdet(X)[1] for X in (P_pair, P[1], P[0])]
-    B = 0.5 * (w.sum() * ld[0] - w[1] * ld[1] - w[0] * ld[2])
+    U, w, f, P_pair, B = _cap_cost_and_runnalls(m, mu, P)
     assert abs(U / B - 1) < 1e-3
 
 
