@@ -183,6 +183,42 @@ def test_posteriors_are_the_ones_estimate_writes(salt_instances):
     np.testing.assert_allclose(got.cov, ref.cov, rtol=1e-9, atol=1e-15)
 
 
+def _stand_in_appearance(self, tangent, mean, cov):
+    """A deterministic appearance term, in place of guided matching: -5 nats for every mode
+    but the one farthest along x (so a posterior with two modes changes visibly)."""
+    return np.where(mean[:, 3] < mean[:, 3].max(), -5.0, 0.0)
+
+
+def test_every_grid_point_scores_what_estimate_writes_appearance_included(monkeypatch):
+    """Each grid point's cached posterior plus its shared error = ``estimate_object``'s mixture
+    with that point's config: the appearance check (here a stand-in term with a visible
+    effect: salt-box frame 1 with 70 % of its SIFT matches replaced by wrong ones has two
+    modes) and the twins step included, on the feature path and the reasoning-only path."""
+    from mpgpose.pipeline.appearance_check import AppearanceCheck
+
+    monkeypatch.setattr(AppearanceCheck, "log_factor", _stand_in_appearance)
+    models = load_models([M1])
+    base = EstimateConfig(sift={"outlier_fraction": 0.7},
+                          reasoning={"stop_mode_weight": 0.999})  # fmt: skip
+    grid = C.Grid.make({"verify_n_eff": [1.0], "appearance.enabled": [False]}, base)
+    _, frames = C.dataset_frames([(SALT, models)])
+    frame_1 = [f for f in frames if f[1].im_id == 1]
+    (inst,) = C.collect(frame_1, base, grid, lambda m: symmetry_transformations(m.info))
+    frame = frame_1[0][1]
+    ref = {}
+    for p in grid.points():
+        cfg = grid.config(base, p)
+        ref[p] = estimate_object(frame, models[1], cfg).mixture
+        got = C.with_shared_error(inst, p, cfg)
+        assert len(got) == len(ref[p]) >= 2
+        np.testing.assert_allclose(got.log_weight, ref[p].log_weight, atol=1e-9)
+        np.testing.assert_allclose(got.mean, ref[p].mean, atol=1e-12)
+        np.testing.assert_allclose(got.cov, ref[p].cov, rtol=1e-9, atol=1e-15)
+    on, off = ref[(100.0, True)], ref[(100.0, False)]
+    assert np.max(np.abs(on.log_weight - off.log_weight)) > 1.0  # the term is in the test
+    assert "appearance.weight" in C.REASONING_KEYS
+
+
 # ---------------------------------------------------------------------- command line
 def _split_with_noise(tmp_path: Path, rot_deg: float, trans_m: float) -> Path:
     """Two scenes, copies of the salt box's frames 0-2 and 3-5, GT moved by a known error."""
@@ -229,11 +265,47 @@ def test_calibrate_command_writes_an_overlay_estimate_reads(tmp_path, capfd):
         "coverage"][1]  # fmt: skip
 
 
+def test_calibrate_folds_and_the_posteriors_cache(tmp_path, capfd, monkeypatch):
+    """Two datasets whose scenes have the same id: by default two folds (leave-one-scene-out
+    rows ``0/0`` and ``1/0``); ``--fold v --fold v``: one fold ``v/0``, no held-out row. The
+    second run reads the posteriors from ``--posteriors`` instead of estimating (collect is
+    then never called), and gives the same fit."""
+    split = _split_with_noise(tmp_path, 3.0, 0.01)
+    a, b = split / "000000", tmp_path / "other" / "000000"
+    shutil.copytree(split / "000001", b)
+    cache, rep = tmp_path / "post.pkl", tmp_path / "r.json"
+    args = [a, b, "--model", M1, "-o", tmp_path / "o.yaml", "--grid", "none", "--samples",
+            "100", "--no-progress", "--report", rep, "--posteriors", cache]  # fmt: skip
+    code, _, err = cli(capfd, "calibrate", *args)
+    assert code == 0, err
+    first = json.loads(rep.read_text())
+    assert {r["label"] for r in first["rows"]} == {"0/0", "1/0", "held-out (all)", "in-sample"}
+    assert cache.is_file()
+
+    def no_collect(*a, **k):
+        raise AssertionError("the posteriors should come from the cache")
+
+    monkeypatch.setattr(C, "collect", no_collect)
+    code, _, err = cli(capfd, "calibrate", *args)
+    assert code == 0, err
+    assert json.loads(rep.read_text())["settings"] == first["settings"]
+    monkeypatch.undo()
+    code, _, err = cli(capfd, "calibrate", *args, "--fold", "v", "--fold", "v")
+    assert code == 0, err  # another key: estimated anew
+    assert [r["label"] for r in json.loads(rep.read_text())["rows"]] == ["in-sample"]
+    code, _, err = cli(capfd, "calibrate", *args, "--fold", "v")
+    assert code == 2 and "--fold" in err
+    cache.write_bytes(b"not a pickle")
+    code, _, err = cli(capfd, "calibrate", *args)
+    assert code == 2 and "post.pkl" in err and len(err.strip().splitlines()) == 1
+
+
 def test_calibrate_help_explains_every_option(capfd):
     code, out, _ = cli(capfd, "calibrate", "--help")
     assert code == 0
     for opt in ("--out", "--model", "--config", "--grid", "--gt-boxes", "--min-visib",
-                "--samples", "--seed", "--report", "--progress"):  # fmt: skip
+                "--samples", "--seed", "--report", "--progress", "--fold",
+                "--posteriors"):  # fmt: skip
         assert opt in out
 
 

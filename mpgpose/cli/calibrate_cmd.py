@@ -114,6 +114,16 @@ def calibrate_cmd(
     report: Annotated[Path | None, typer.Option(
         "--report", help="Also write the figures as JSON (rows, fitted settings, grid totals).",
         show_default=False)] = None,
+    fold: Annotated[list[str] | None, typer.Option(
+        "--fold", help="Fold label of each DATASET (one per DATASET, in order): its scenes are "
+        "labelled LABEL/<scene id> for leave-one-scene-out instead of <index>/<scene id>, so "
+        "datasets with the same label share folds (e.g. frames of one video taught "
+        "differently).", show_default=False)] = None,
+    posteriors: Annotated[Path | None, typer.Option(
+        "--posteriors", help="Cache of the collected posteriors (a pickle: use only files you "
+        "made): read instead of re-running the estimator when it was made with the same "
+        "datasets, models, config, grid, options and mpgpose version, else written.",
+        show_default=False)] = None,
     progress: Annotated[bool, typer.Option(
         "--progress/--no-progress", help="Show a progress bar.")] = True,
 ) -> None:  # fmt: skip
@@ -143,13 +153,26 @@ def calibrate_cmd(
     base, base_map = _base_config(config)
     g = parse_grid(grid)
     g = cal.Grid.make(cal.DEFAULT_GRID if g is None else g, base)
-    pairs = [(d, load_models(ms)) for d, ms in _pair_models(datasets, model)]
-    n_frames, frames = cal.dataset_frames(pairs, gt_boxes, min_visib)
-    n_feat = len({g.feature_part(p) for p in g.points()})
-    with tqdm(total=n_frames * n_feat, desc="calibrate: posteriors", unit="step",
-              disable=not progress, file=sys.stderr) as bar:  # fmt: skip
-        insts = cal.collect(frames, base, g, lambda m: symmetry_transformations(m.info),
-                            bar.update)  # fmt: skip
+    if fold is not None and len(fold) != len(datasets):
+        raise InputError(f"give one --fold per DATASET; got {len(datasets)} datasets and "
+                         f"{len(fold)} --fold", field="--fold")  # fmt: skip
+    from .. import __version__
+
+    key = {"datasets": [str(d.resolve()) for d in datasets],
+           "models": [str(m.resolve()) for m in model], "config": base.to_dict(),
+           "grid": {k: list(v) for k, v in g.values.items()}, "gt_boxes": gt_boxes,
+           "min_visib": min_visib, "fold": fold, "version": __version__}  # fmt: skip
+    insts = cal.load_posteriors(posteriors, key) if posteriors is not None else None
+    if insts is None:
+        pairs = [(d, load_models(ms)) for d, ms in _pair_models(datasets, model)]
+        n_frames, frames = cal.dataset_frames(pairs, gt_boxes, min_visib, fold)
+        n_feat = len({g.feature_part(p) for p in g.points()})
+        with tqdm(total=n_frames * n_feat, desc="calibrate: posteriors", unit="step",
+                  disable=not progress, file=sys.stderr) as bar:  # fmt: skip
+            insts = cal.collect(frames, base, g, lambda m: symmetry_transformations(m.info),
+                                bar.update)  # fmt: skip
+        if posteriors is not None:
+            cal.save_posteriors(posteriors, key, insts)
     n_scenes = len({i.scene for i in insts})
     with tqdm(total=1 + (n_scenes if n_scenes > 1 else 0), desc="calibrate: fits",
               disable=not progress, file=sys.stderr) as bar:  # fmt: skip
@@ -159,6 +182,7 @@ def calibrate_cmd(
     argv = [*map(str, datasets), *(f"--model {m}" for m in model), f"-o {out}"]
     argv += [f"--config {config}"] if config else []
     argv += [f"--grid {x}" for x in grid or []] + ([] if gt_boxes else ["--no-gt-boxes"])
+    argv += [f"--fold {x}" for x in fold or []]
     header = _header(datasets, model, config, res, g, argv)
     write_text_atomic(out, cal.overlay_text(base_map, res, header))
     if report is not None:

@@ -49,8 +49,10 @@ from ..geometry.chart import to_chart
 from ..mpg.mixture import LOG_PI2, MPG
 from ..mpg.normalization import log_normalizer
 from ..mpg.scoring import hdr_coverage
+from ..perception.sift import detect_sift
 from . import estimator as est
-from .config import EstimateConfig
+from .appearance_check import AppearanceCheck
+from .config import AppearanceSettings, EstimateConfig
 from .schema import specs
 from .twins import add_twins
 
@@ -78,7 +80,8 @@ REASONING_KEYS = frozenset({
     # the twins step (pipeline/twins.py) runs after verification, on the posterior
     "twins.enabled", "twins.near_tol_frac", "twins.ring_step_deg", "twins.n_eff",
     "twins.max_modes", "twins.min_weight", "twins.sift",
-})  # fmt: skip
+}) | {f"appearance.{k}" for k in specs(AppearanceSettings)}  # fmt: skip
+# (the appearance check weighs the modes inside verified_reasoning: pipeline/appearance_check.py)
 
 #: Default grid (the base config's own values are always added).
 DEFAULT_GRID = {
@@ -226,17 +229,54 @@ class Grid:
 
 
 # ---------------------------------------------------------------------- posteriors
+class LazyKeypoints:
+    """A frame's SIFT keypoints for the appearance check, detected once and only when asked.
+
+    Stands in for the SIFT source's shared detection (``.xy``, ``.desc``) when no SIFT source
+    is configured: :class:`~mpgpose.pipeline.appearance_check.AppearanceCheck` then detects
+    them itself, once per check, i.e. once per object and grid point here; this detects them
+    as it does (``detect_sift`` with ``sift.contrast_threshold``) once per frame.
+    """
+
+    def __init__(self, frame, contrast_threshold: float):
+        self.frame, self.contrast_threshold = frame, contrast_threshold
+        self._v = None
+
+    def _get(self):
+        if self._v is None:
+            kp, desc = detect_sift(self.frame.rgb, contrast_threshold=self.contrast_threshold)
+            self._v = (kp.xy, desc)
+        return self._v
+
+    @property
+    def xy(self) -> np.ndarray:
+        return self._get()[0]
+
+    @property
+    def desc(self) -> np.ndarray:
+        return self._get()[1]
+
+
+def appearance_for(frame, model, cfg: EstimateConfig, keypoints) -> AppearanceCheck | None:
+    """The appearance check ``estimate_object`` makes for ``model`` with ``cfg`` (``None`` when
+    config ``appearance.enabled`` is off); ``keypoints``: the frame's SIFT keypoints."""
+    return AppearanceCheck(frame, model, cfg, keypoints) if cfg.appearance.enabled else None
+
+
 def reasoned(
-    mixtures: list, labels: list, check, cfg: EstimateConfig, model=None, kinds=None
-) -> MPG:
-    """Steps 2-4 of ``estimate_object`` on cached feature mixtures, and its twins step
+    mixtures: list, labels: list, check, cfg: EstimateConfig, model=None, kinds=None,
+    appearance: AppearanceCheck | None = None,
+) -> MPG:  # fmt: skip
+    """What ``estimate_object`` does after feature extraction, on cached feature mixtures:
+    the depth check's reweighting, verified forward reasoning (with the ``appearance`` check,
+    :func:`appearance_for`, weighing the modes) and the twins step
     (:func:`~mpgpose.pipeline.twins.add_twins`, when ``model`` and the features' match
     ``kinds`` are given): the posterior without the shared error (the uniform when there are
-    no features)."""
+    no features). tests/test_calibrate.py checks it against ``estimate_object``."""
     if not mixtures:
         return MPG.uniform(cfg.uniform_box())
     mixtures = est.apply_depth_check(mixtures, check, cfg)
-    post, _, _ = est.verified_reasoning(mixtures, labels, check, cfg)
+    post, _, _ = est.verified_reasoning(mixtures, labels, check, cfg, appearance)
     if model is not None:
         post = add_twins(post, model, check, mixtures, kinds, cfg)
     return post
@@ -276,12 +316,17 @@ def collect(
         for pts in by_feat.values():
             cfg_f = grid.config(base, pts[0])
             shared = est.prepare_frame(frame, cfg_f)
+            # the keypoints the appearance check looks in: the SIFT source's, else detected
+            kp = shared.get("sift")
+            kp = LazyKeypoints(frame, cfg_f.sift.contrast_threshold) if kp is None else kp
             for oid in sorted({i.obj_id for i in insts}):
                 fs, sources, check = est.object_features(frame, models[oid], cfg_f, shared)
+                fs.matches["K"] = frame.K  # as estimate_object
                 mix, labels = fs.mixtures, fs.labels
                 for p in pts:
-                    post = reasoned(mix, labels, check, grid.config(base, p), models[oid],
-                                    fs.matches["kind"])  # fmt: skip
+                    cfg_p = grid.config(base, p)
+                    post = reasoned(mix, labels, check, cfg_p, models[oid], fs.matches["kind"],
+                                    appearance_for(frame, models[oid], cfg_p, kp))  # fmt: skip
                     for i in insts:
                         if i.obj_id == oid:
                             i.posteriors[p], i.sources[p] = post, sources
@@ -291,14 +336,18 @@ def collect(
     return out
 
 
-def dataset_frames(datasets: list, gt_boxes: bool = True, min_visib: float = 0.0) -> tuple:
+def dataset_frames(
+    datasets: list, gt_boxes: bool = True, min_visib: float = 0.0, folds: list | None = None
+) -> tuple:
     """The frames of calibration datasets, for :func:`collect`.
 
     ``datasets``: ``(path, models)`` pairs: a BOP scene folder or a folder of numeric scene
     folders, each with ``scene_gt.json``, and its ``obj_id -> ObjectModel``. Returns the number
-    of frames and an iterator of ``(scene label, Frame, models, GT poses)``; the label is
-    ``"<dataset index>/<scene id>"``, GT instances below ``min_visib`` visible fraction
-    (``scene_gt_info.json``) are left out.
+    of frames and an iterator of ``(scene label, Frame, models, GT poses)``; the label (the
+    unit of leave-one-scene-out) is ``"<fold>/<scene id>"``, the fold being ``folds[d]`` of
+    dataset ``d`` (default: its index), so that datasets given the same fold (e.g. one frame
+    of a video each, taught differently) share their scenes' folds; GT instances below
+    ``min_visib`` visible fraction (``scene_gt_info.json``) are left out.
 
     Raises
     ------
@@ -310,7 +359,11 @@ def dataset_frames(datasets: list, gt_boxes: bool = True, min_visib: float = 0.0
     from .frames import SceneFrames
 
     jobs = []
+    if folds is not None and len(folds) != len(datasets):
+        raise InputError(f"expected one fold per dataset ({len(datasets)}), got {len(folds)}",
+                         field="--fold")  # fmt: skip
     for d, (path, models) in enumerate(datasets):
+        fold = str(d) if folds is None else str(folds[d])
         for sc in list_scenes(path):
             if not (sc.path / "scene_gt.json").is_file():
                 raise InputError(
@@ -319,7 +372,8 @@ def dataset_frames(datasets: list, gt_boxes: bool = True, min_visib: float = 0.0
             sf = SceneFrames(sc.path, sc.scene_id, gt_boxes=gt_boxes)
             info_p = sc.path / "scene_gt_info.json"
             info = read_scene_gt_info(info_p) if min_visib > 0 and info_p.is_file() else {}
-            jobs += [(f"{d}/{sc.scene_id}", sf, im, models, info.get(im, [])) for im in sf.im_ids]
+            jobs += [(f"{fold}/{sc.scene_id}", sf, im, models, info.get(im, []))
+                     for im in sf.im_ids]  # fmt: skip
 
     def frames():
         for label, sf, im, models, info in jobs:
@@ -330,6 +384,45 @@ def dataset_frames(datasets: list, gt_boxes: bool = True, min_visib: float = 0.0
             yield label, lf.frame, models, gts
 
     return len(jobs), frames()
+
+
+POSTERIORS_FORMAT = "mpgpose.calibrate_posteriors/1"
+
+
+def save_posteriors(path, key: dict, instances: list[Instance]) -> None:
+    """Write the collected posteriors (a pickle, atomically) with the ``key`` that made them
+    (datasets, models, base config, grid, options, mpgpose version): ``--posteriors``."""
+    import pickle
+
+    from ..io.atomic import write_bytes_atomic
+
+    doc = {"format": POSTERIORS_FORMAT, "key": key, "instances": instances}
+    write_bytes_atomic(path, pickle.dumps(doc, protocol=pickle.HIGHEST_PROTOCOL))
+
+
+def load_posteriors(path, key: dict) -> list[Instance] | None:
+    """The posteriors :func:`save_posteriors` wrote, or ``None`` when the file is absent or was
+    made with another ``key`` (the caller then collects them anew). A pickle: load only files
+    you made.
+
+    Raises
+    ------
+    InputError
+        A file that is no posteriors file of this format.
+    """
+    import pickle
+    from pathlib import Path
+
+    p = Path(path)
+    if not p.is_file():
+        return None
+    try:
+        doc = pickle.loads(p.read_bytes())
+    except Exception as exc:  # any unpickling failure is a bad file
+        raise InputError(f"not a posteriors file ({type(exc).__name__})", file=str(p)) from None
+    if not isinstance(doc, dict) or doc.get("format") != POSTERIORS_FORMAT:
+        raise InputError(f"expected format {POSTERIORS_FORMAT}", file=str(p))
+    return doc["instances"] if doc.get("key") == key else None
 
 
 # ---------------------------------------------------------------------- log density at the GT
@@ -611,7 +704,7 @@ def calibrate(
     rows.append(_row("in-sample", idx, b, a, fitted_settings(cfg, grid)))
     tot = [{**dict(zip(grid.keys, p, strict=True)), "log_density": v} for p, v in totals.items()]
     res = Result(cfg, fitted_settings(cfg, grid), rows, tuple(levels), tot)
-    if rows:
+    if pooled[0]:  # leave-one-scene-out ran (more than one scene)
         res.held_out = _per_instance(instances, np.concatenate(pooled[0]), cat, cat_a)
     return res
 
