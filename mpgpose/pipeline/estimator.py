@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 
+from ..geometry import compose_qt, matrix_to_quat, quat_distance
 from ..geometry.chart import from_chart
 from ..geometry.surface import sample_surface
 from ..mpg.fusion import fuse
@@ -62,11 +63,53 @@ def mixture_spread(m: MPG) -> tuple[int, float, float, float]:
     return k, float(np.exp(m.log_weight[k])), rot_sd, trans_sd
 
 
-def forward_reasoning(features: list[MPG], cfg: EstimateConfig, labels=None) -> tuple[MPG, list]:
+# a component is the mode's shape twin when its mean pose is within these of ``T_k ∘ S``: ten
+# times the stop rule's own spreads (0.5°, 1 mm), far below the distance between two twins
+# (a half-turn; a symmetry is a turn of at least 20°), and far above the offset fusion leaves
+# between exact symmetric copies (they are fused from copies of the same hypotheses)
+TWIN_ROT_TOL_DEG = 5.0
+TWIN_TRANS_TOL_M = 0.01
+
+
+def mode_family_weight(
+    m: MPG, k: int, symmetries=None, rot_tol_deg: float = TWIN_ROT_TOL_DEG,
+    trans_tol_m: float = TWIN_TRANS_TOL_M,
+) -> float:  # fmt: skip
+    """Weight of component ``k`` together with its shape twins.
+
+    A twin is a component ``j ≠ k`` whose mean pose ``(q_j, t_j)`` (camera frame) lies within
+    ``rot_tol_deg`` and ``trans_tol_m`` of ``T_k ∘ S`` for one of the ``symmetries``
+    (``T_obj_obj (M,4,4)``, composition in the object frame: ``(q_k q_S, R_k t_S + t_k)``);
+    each component counts once. ``symmetries`` empty or ``None``: ``w_k`` alone.
+    """
+    wk = float(np.exp(m.log_weight[k]))
+    if symmetries is None or len(symmetries) == 0 or len(m) < 2:
+        return wk
+    S = np.asarray(symmetries, float).reshape(-1, 4, 4)
+    q = from_chart(m.tangent, m.mean[:, :3])  # (K,4) component mean rotations
+    qk, tk = q[k], m.mean[k, 3:]
+    q_twin, t_twin = compose_qt(qk[None], tk[None], matrix_to_quat(S[:, :3, :3]), S[:, :3, 3])
+    ang = quat_distance(q[:, None], q_twin[None])  # (K,M)
+    dist = np.linalg.norm(m.mean[:, None, 3:] - t_twin[None], axis=2)
+    twin = np.any((ang <= np.deg2rad(rot_tol_deg)) & (dist <= trans_tol_m), axis=1)
+    twin[k] = False
+    return wk + float(np.exp(m.log_weight[twin]).sum())
+
+
+def forward_reasoning(
+    features: list[MPG], cfg: EstimateConfig, labels=None, symmetries=None
+) -> tuple[MPG, list]:
     """Fuse feature mixtures in the given order; stop when exact enough or out of features.
 
+    Stop rule (after ``min_features``): the dominant component together with its shape twins
+    (:func:`mode_family_weight` under ``symmetries``, the model's shape symmetries
+    ``T_obj_obj (M,4,4)``; ``None``: the component alone) holds ``stop_mode_weight``, and the
+    dominant component's own rotation and translation sds are below ``stop_rot_sd_deg`` /
+    ``stop_trans_sd_m``. Depth cannot tell twins apart, so features with symmetric copies
+    never move their split; waiting for one twin to reach the weight would fuse every feature.
+
     Returns the posterior and the trace (one dict per step: feature label, log evidence,
-    components, uniform weight, mode weight, spreads, seconds).
+    components, uniform weight, mode weight, mode-and-twins weight, spreads, seconds).
     """
     reduce_kw = {
         "prune_mass": cfg.prune_mass,
@@ -80,16 +123,17 @@ def forward_reasoning(features: list[MPG], cfg: EstimateConfig, labels=None) -> 
         if i > 0:
             post = fuse(post, f, reduce=reduce_kw)
         k, wk, rsd, tsd = mixture_spread(post) if len(post) else (-1, 0.0, np.inf, np.inf)
+        wfam = mode_family_weight(post, k, symmetries) if len(post) else 0.0
         trace.append({
             "step": i, "feature": None if labels is None else labels[i],
             "log_evidence": float(post.meta.get("log_evidence", 0.0)) if i else 0.0,
             "components": len(post), "uniform_weight": post.uniform_weight,
-            "mode_weight": wk, "mode_rot_sd_deg": rsd, "mode_trans_sd_m": tsd,
-            "seconds": time.perf_counter() - t0,
+            "mode_weight": wk, "family_weight": wfam, "mode_rot_sd_deg": rsd,
+            "mode_trans_sd_m": tsd, "seconds": time.perf_counter() - t0,
         })  # fmt: skip
         if (
             i + 1 >= cfg.min_features
-            and wk >= cfg.stop_mode_weight
+            and wfam >= cfg.stop_mode_weight
             and rsd <= cfg.stop_rot_sd_deg
             and tsd <= cfg.stop_trans_sd_m
         ):
@@ -210,13 +254,14 @@ def consensus_order(stacked: tuple, n_seed: int, max_candidates: int = 256) -> n
 
 def verified_reasoning(
     mixtures: list[MPG], labels: list, check: DepthCheck | None, cfg: EstimateConfig,
-    appearance: AppearanceCheck | None = None,
+    appearance: AppearanceCheck | None = None, symmetries=None,
 ) -> tuple[MPG, list, list]:  # fmt: skip
     """Forward reasoning whose dominant mode must agree with the depth (config ``verify_*``).
 
     ``appearance``: also weigh the modes by guided matching of the taught features at each
     (:mod:`mpgpose.pipeline.appearance_check`, config ``appearance``), before the dominant one
-    is picked.
+    is picked. ``symmetries``: the model's shape symmetries for the stop rule
+    (:func:`forward_reasoning`).
 
     Returns the posterior, the trace of the last attempt and one record per rejected mode
     (its violation fraction and the labels of the features set aside with it).
@@ -230,7 +275,7 @@ def verified_reasoning(
         active = active[consensus_order(stacked, cfg.consensus_seed_features,
                                         cfg.consensus_max_candidates)]  # fmt: skip
         post, trace = forward_reasoning([mixtures[i] for i in active], cfg,
-                                        [labels[i] for i in active])  # fmt: skip
+                                        [labels[i] for i in active], symmetries)  # fmt: skip
         if check is None or len(post) == 0:
             return post, trace, rejected
         # the depth weighs every mode, not only the dominant one: a mode pulled off by one
@@ -351,7 +396,10 @@ def estimate_object(
     if len(fs):
         appearance = (AppearanceCheck(frame, model, cfg, shared.get("sift"))
                       if cfg.appearance.enabled else None)  # fmt: skip
-        post, trace, rejected = verified_reasoning(fs.mixtures, fs.labels, check, cfg, appearance)
+        syms = (model_shape_symmetries(model, cfg.shape_symmetry_tol_frac)
+                if cfg.shape_symmetries else None)  # the stop rule's twins  # fmt: skip
+        post, trace, rejected = verified_reasoning(fs.mixtures, fs.labels, check, cfg, appearance,
+                                                   syms)  # fmt: skip
         # shape twins the evidence cannot tell apart keep their weight (pipeline/twins.py)
         post = add_twins(post, model, check, fs.mixtures, fs.matches["kind"], cfg)
         post = add_shared_error(post, *shared_error(cfg, sources))
