@@ -29,6 +29,17 @@ renders give SIFT nothing):
 - ``op_calibrated_notwins``, ``op_notwins``: ``op_calibrated`` and ``op`` with
   ``twins: {enabled: false}``: without the twins step (pipeline/twins.py), for a comparison on
   the same code.
+- ``auto_otherframe``: the default configuration (``features: auto``, appearance check and
+  twins step on) with SIFT taught as in ``sift_op_otherframe`` (``--min-obs 1``, the video's
+  other frame). **Texture known**: optimistic, not a held-out result (the teaching frame is
+  0.6 s from the estimated one). On LM-O (no other real frame) the models have no SIFT, so
+  auto runs oriented points there.
+- ``auto_otherframe_loso``: ``auto_otherframe`` with, for each held-out scene, the overlay
+  ``mpgpose calibrate`` fitted without that scene (its ``--report`` JSON, option
+  ``--loso-report``; the calibration's datasets are the six one-frame YCB-V scenes, each with
+  its other-frame models, folded by video with ``--fold``, and LM-O: docs/calibrate.md).
+  The noise fit is held out; the texture is still known (the teaching frame is the other
+  frame of the held-out video).
 
 For each dataset and variant: ``mpgpose estimate SCENE --model MODELS --gt-boxes --config C``,
 ``mpgpose evaluate OUT --dataset SCENE --models MODELS --seed 0 --min-visib 0``, and a
@@ -92,7 +103,17 @@ VARIANTS = {
     # the same without the twins step (pipeline/twins.py): what the twins change, same tree
     "op_calibrated_notwins": (overlay_body(CALIBRATED) + NO_APPEARANCE + NO_TWINS, "none", True),
     "op_notwins": ("features: [oriented_points]\n" + NO_APPEARANCE + NO_TWINS, "none", True),
+    # the default configuration (features: auto) with texture known from the other frame
+    "auto_otherframe": ("{}\n", "otherframe", True),
+    # the same with the calibrate overlay fitted without the held-out scene (LOSO)
+    "auto_otherframe_loso": ("{}\n", "otherframe", True),
 }
+#: variants whose overlay is the base one plus the settings ``mpgpose calibrate --report``
+#: fitted without the held-out scene (its ``rows``: fold label -> settings)
+LOSO_VARIANTS = {"auto_otherframe_loso"}
+LOSO_REPORT = ROOT / "configs" / "calibrated" / "kinect_rgbd_textured.loso.json"
+#: calibrate's fold label of each dataset's scene (``--fold ycbv`` / ``--fold lmo``)
+FOLDS = {"ycbv": "ycbv/{}", "lmo": "lmo/{}"}
 TEACH_ARGS = ("--views", 0, "--no-edges", "--no-progress")
 
 
@@ -137,10 +158,31 @@ def teach(
     return models
 
 
-def run_one(work: Path, variant: str, scene: Path, models: Path, force: bool) -> Path:
-    """Estimate + evaluate ``scene`` with ``models`` under ``variant``; the output folder."""
-    cfg = work / f"{variant}.yaml"
-    cfg.write_text(VARIANTS[variant][0])
+def loso_overlay(variant: str, fold: str, report: Path) -> tuple[str, str]:
+    """The overlay of ``variant`` for held-out ``fold`` (``ycbv/0``): the base overlay with the
+    settings calibrate fitted without that fold, and a file-name suffix."""
+    sys.path.insert(0, str(ROOT))
+    import yaml
+
+    from mpgpose.pipeline.calibrate import overlay_mapping
+
+    rows = {r["label"]: r for r in json.loads(report.read_text())["rows"]}
+    if fold not in rows:
+        sys.exit(f"{report}: no leave-one-scene-out row {fold!r} (have {sorted(rows)})")
+    base = yaml.safe_load(VARIANTS[variant][0]) or {}
+    body = overlay_mapping(base, rows[fold]["settings"])
+    text = f"# {report.name}: fitted without {fold}\n" + yaml.safe_dump(
+        body, sort_keys=False, default_flow_style=None)  # fmt: skip
+    return text, "_" + fold.replace("/", "_")
+
+
+def run_one(work: Path, variant: str, scene: Path, models: Path, force: bool,
+            overlay: tuple[str, str] | None = None) -> Path:  # fmt: skip
+    """Estimate + evaluate ``scene`` with ``models`` under ``variant`` (``overlay``: its text
+    and a file-name suffix, for per-scene overlays); the output folder."""
+    text, suffix = overlay if overlay is not None else (VARIANTS[variant][0], "")
+    cfg = work / f"{variant}{suffix}.yaml"
+    cfg.write_text(text)
     out = work / "runs" / variant / models.name / scene.name
     # a finished run is reused only if it ran this variant's overlay (a variant that reads a
     # file, op_calibrated, changes when the file does)
@@ -165,7 +207,14 @@ def run_one(work: Path, variant: str, scene: Path, models: Path, force: bool) ->
     return out
 
 
-def runs_for(work: Path, variant: str, dataset: str, force: bool) -> list[Path]:
+def _overlay(variant: str, dataset: str, scene: Path, report: Path):
+    if variant not in LOSO_VARIANTS:
+        return None
+    return loso_overlay(variant, FOLDS[dataset].format(int(scene.name)), report)
+
+
+def runs_for(work: Path, variant: str, dataset: str, force: bool,
+             report: Path = LOSO_REPORT) -> list[Path]:  # fmt: skip
     """The estimate outputs of one variant on one dataset (one per held-out scene)."""
     _, mode, store = VARIANTS[variant]
     suffix = "" if store else "_nostore"
@@ -173,9 +222,10 @@ def runs_for(work: Path, variant: str, dataset: str, force: bool) -> list[Path]:
         scene = LMO / "test" / "000002"
         models = teach(work / "models" / f"lmo_op{suffix}", LMO / "models", scene_objects(scene),
                        [], store)  # fmt: skip
-        return [run_one(work, variant, scene, models, force)]
+        return [run_one(work, variant, scene, models, force,
+                        _overlay(variant, dataset, scene, report))]  # fmt: skip
     if mode == "otherframe":
-        return otherframe_runs(work, variant, force)
+        return otherframe_runs(work, variant, force, report)
     outs = []
     for s in YCBV_SCENES:
         scene = YCBV / "train_real" / s
@@ -189,8 +239,9 @@ def runs_for(work: Path, variant: str, dataset: str, force: bool) -> list[Path]:
     return outs
 
 
-def otherframe_runs(work: Path, variant: str, force: bool) -> list[Path]:
-    """Variant ``sift_op_otherframe``: each YCB-V frame, SIFT taught from its video's other one."""
+def otherframe_runs(work: Path, variant: str, force: bool, report: Path = LOSO_REPORT) -> list:
+    """The ``*_otherframe*`` variants: each YCB-V frame, SIFT taught from its video's other
+    one."""
     outs = []
     for s in YCBV_SCENES:
         full = YCBV / "train_real" / s
@@ -201,7 +252,8 @@ def otherframe_runs(work: Path, variant: str, force: bool) -> list[Path]:
             ref = one_frame_scene(full, work / "frames" / f"im{other:06d}" / s, other)
             models = teach(work / "models" / f"ycbv_{s}_from_im{other:06d}", YCBV / "models",
                            scene_objects(full), [ref], True, ("--min-obs", 1))  # fmt: skip
-            outs.append(run_one(work, variant, test, models, force))
+            outs.append(run_one(work, variant, test, models, force,
+                                _overlay(variant, "ycbv", full, report)))  # fmt: skip
     return outs
 
 
@@ -244,6 +296,8 @@ def table(outs: list[Path], dataset: str, variant: str) -> tuple[list[str], dict
              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     n = ok = cov = n_cov = 0
     per_obj: dict[int, list[int]] = {}
+    # scene id -> [instances, within 0.1 d, GT in the 50 / 90 / 95 % region]
+    per_scene: dict[int, list[int]] = {}
     stored, stamps = set(), []
     for out in outs:
         sp = out / "bench_code.txt"
@@ -269,6 +323,10 @@ def table(outs: list[Path], dataset: str, variant: str) -> tuple[list[str], dict
             n_cov += r.get("hdr_90") not in (None, "")
             per_obj.setdefault(o, [0, 0])[0] += bool(good)
             per_obj[o][1] += 1
+            sc = per_scene.setdefault(key[0], [0] * 5)
+            hits = [r.get(f"hdr_{a}") in ("True", "true", "1") for a in (50, 90, 95)]
+            for j, x in enumerate([1, bool(good), *hits]):
+                sc[j] += int(x)
             t, k = float(r["time_s"] or "nan"), per_im[key]
             md = float(r["mssd_mm"]) / float(r["diameter_mm"]) if est else float("nan")
             lines.append(
@@ -278,7 +336,21 @@ def table(outs: list[Path], dataset: str, variant: str) -> tuple[list[str], dict
                 f"{t / max(k, 1):.2f} | {errs.get((*key, o), '-')} |"
             )
     return lines, {"n": n, "recall": ok, "coverage": cov, "n_mixtures": n_cov,
-                   "per_obj": per_obj, "stored": stored, "code": stamps}  # fmt: skip
+                   "per_obj": per_obj, "per_scene": per_scene, "stored": stored,
+                   "code": stamps}  # fmt: skip
+
+
+def scene_lines(per_scene: dict) -> list[str]:
+    """Per-scene and total counts: recall and coverage at 50 / 90 / 95 %."""
+    lines = ["| scene | n | recall | in 50 % | in 90 % | in 95 % |", "|---|---|---|---|---|---|"]
+    tot = [0] * 5
+    for sid, c in sorted(per_scene.items()):
+        lines.append(f"| {sid} | " + " | ".join(str(x) for x in c) + " |")
+        tot = [a + b for a, b in zip(tot, c, strict=True)]
+    n = max(tot[0], 1)
+    lines.append("| all | " + f"{tot[0]} | " + " | ".join(f"{x} ({x / n:.2f})" for x in tot[1:])
+                 + " |")  # fmt: skip
+    return lines
 
 
 def shape_feature_timing(models: Path, objs: list[int]) -> list[str]:
@@ -304,23 +376,27 @@ def shape_feature_timing(models: Path, objs: list[int]) -> list[str]:
     return lines + [f"| all | {tb:.2f} | {tl:.3f} | {tb / tl:.0f} |"]
 
 
-def report(work: Path, variants: list[str], datasets: list[str], force: bool) -> list[str]:
+def report(work: Path, variants: list[str], datasets: list[str], force: bool,
+           report_path: Path = LOSO_REPORT) -> list[str]:  # fmt: skip
     """The benchmark's text: one section per (dataset, variant), then the summary lines."""
     text, summary = [], []
     for ds in datasets:
         for v in variants:
-            if ds == "lmo" and VARIANTS[v][1] != "none":
+            # auto_* variants run on LM-O with its untaught models (auto: oriented points)
+            if ds == "lmo" and VARIANTS[v][1] != "none" and not v.startswith("auto_"):
                 summary.append(f"{ds:5s} {v:18s} not run (no other real frames of these objects)")
                 continue
             if ds == "ycbv" and v == "op_nostore":
                 continue
             t0 = time.perf_counter()
-            outs = runs_for(work, v, ds, force)
+            outs = runs_for(work, v, ds, force, report_path)
             lines, c = table(outs, ds, v)
             n = max(c["n"], 1)
             line = (f"{ds:5s} {v:18s} recall {c['recall']}/{c['n']} ({c['recall'] / n:.2f}), "
                     f"coverage (GT in 90 %) {c['coverage']}/{c['n']} "
                     f"({c['coverage'] / n:.2f})")  # fmt: skip
+            c50, c95 = (sum(x[j] for x in c["per_scene"].values()) for j in (2, 4))
+            line += f", in 50 % {c50}, in 95 % {c95}"
             summary.append(line)
             by_obj = ", ".join(f"{o}: {a}/{b}" for o, (a, b) in sorted(c["per_obj"].items()))
             st = {frozenset([True]): "yes", frozenset([False]): "no"}.get(
@@ -331,7 +407,10 @@ def report(work: Path, variants: list[str], datasets: list[str], force: bool) ->
             text += [f"### {ds}, variant {v}: {VARIANTS[v][0].strip()!r}, SIFT taught from "
                      f"{VARIANTS[v][1]} real frames ({time.perf_counter() - t0:.0f} s incl. "
                      "teaching)", "", *lines, "", line, f"per object (within 0.1 d): {by_obj}",
-                     code, ""]  # fmt: skip
+                     code, "", *scene_lines(c["per_scene"]), ""]  # fmt: skip
+            if v in LOSO_VARIANTS:
+                text.append(f"overlays: per held-out scene from {report_path} (its settings "
+                            "fitted without that scene)\n")  # fmt: skip
     if "lmo" in datasets:
         objs = scene_objects(LMO / "test" / "000002")
         text += ["### Shape features of the LM-O models: built from the mesh vs. loaded from "
@@ -346,6 +425,8 @@ def main() -> None:
     ap.add_argument("--variants", default="op,sift_op")
     ap.add_argument("--datasets", default="ycbv,lmo")
     ap.add_argument("--force", action="store_true", help="recompute finished runs")
+    ap.add_argument("--loso-report", type=Path, default=LOSO_REPORT,
+                    help="mpgpose calibrate --report JSON of the *_loso variants")  # fmt: skip
     ap.add_argument("--text", type=Path, default=ROOT / "benchmarks" / "realdata_ycbv_latest.txt",
                     help="where the output is also written")  # fmt: skip
     args = ap.parse_args()
@@ -365,7 +446,7 @@ def main() -> None:
             "WORK/VARIANT.yaml",
             "  mpgpose evaluate OUT --dataset SCENE --models MODELS --seed 0 --min-visib 0",
             ""]  # fmt: skip
-    body = "\n".join(head + report(args.work, variants, datasets, args.force))
+    body = "\n".join(head + report(args.work, variants, datasets, args.force, args.loso_report))
     print(body)
     args.text.write_text(body + "\n", encoding="utf-8")
 

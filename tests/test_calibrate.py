@@ -142,6 +142,54 @@ def test_coverage_after_calibration_on_held_out_frames(salt_instances):
     assert before.mean(axis=0)[1] < 0.3
 
 
+def _sharp_instances(rng, n, rot_deg, trans_m, sources, scene="s"):
+    """``n`` posteriors, one sharp component each (0.05°, 0.05 mm), whose GT is the component's
+    pose moved by a known error (rotation vector ~ N(0, rot²), translation ~ N(0, trans²))."""
+    out = []
+    cov = np.diag([np.tan(np.deg2rad(0.025)) ** 2] * 3 + [5e-5**2] * 3)
+    for k in range(n):
+        R = Rotation.random(random_state=int(rng.integers(1 << 31)))
+        t = np.array([0.0, 0.0, 0.8]) + rng.normal(0, 0.05, 3)
+        R_gt = Rotation.from_rotvec(rng.normal(0, np.deg2rad(rot_deg), 3)) * R
+        inst = C.Instance(scene, k, 1, _wxyz(R_gt.as_matrix()), t + rng.normal(0, trans_m, 3),
+                          np.eye(3)[None], np.zeros((1, 3)))  # fmt: skip
+        inst.posteriors[()] = MPG.from_weights(_wxyz(R.as_matrix())[None],
+                                               np.r_[0, 0, 0, t][None], cov[None], [1.0],
+                                               0.001, BOX)  # fmt: skip
+        inst.sources[()] = list(sources)
+        out.append(inst)
+    return out
+
+
+def test_shared_errors_of_sift_and_oriented_points_are_fitted_under_the_rule():
+    """SIFT-only posteriors (the floor ``shared_error.*``) and oriented-point ones (their own
+    keys; the estimator takes the larger of the two): each group's injected error is recovered
+    within 20 %; when the floor's truth exceeds the oriented points' the joint fit under the
+    rule has a larger objective than the groups fitted apart."""
+    rng = np.random.default_rng(31)
+    base = EstimateConfig()
+    for (fr, ft), (orr, ot) in (((1.0, 0.002), (4.0, 0.005)), ((3.0, 0.006), (0.5, 0.001))):
+        insts = (_sharp_instances(rng, 60, fr, ft, ["sift"])
+                 + _sharp_instances(rng, 60, orr, ot, ["sift", "oriented_points"]))  # fmt: skip
+        table, mask = C.TwinTable(insts, ()), np.ones(len(insts), bool)
+        cfg, total = C.fit_point(insts, table, (), base, mask)
+        groups = [i.group(()) for i in insts]
+        apart = {g: C.fit_shared_error(table, mask & np.array([x == g for x in groups]))[:2]
+                 for g in (None, "oriented_points")}  # fmt: skip
+        apart_total = np.sum(table.log_density(*C.rule_shared(groups, apart)))
+        assert total >= apart_total - 1e-6
+        if orr > fr:
+            got = (
+                cfg.shared_error_rot_deg,
+                cfg.shared_error_trans_m,
+                cfg.oriented_points.shared_rot_deg,
+                cfg.oriented_points.shared_trans_m,
+            )
+            np.testing.assert_allclose(got, (fr, ft, orr, ot), rtol=0.2)
+        else:
+            assert total > apart_total + 5.0  # the floor gives way to the posteriors it widens
+
+
 def test_grid_prefers_the_tempering_that_keeps_both_twins():
     """Two grid points: one posterior keeps both twins at 0.5, the other puts 0.95 on one.
     GTs lie at either twin equally often: the honest point has the larger fitted objective."""

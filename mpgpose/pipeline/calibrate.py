@@ -568,6 +568,10 @@ def fit_point(instances: list[Instance], table: TwinTable, point: tuple, cfg: Es
 
     A group without instances keeps its keys, except the floor, which is lowered to the fitted
     own values where it would exceed them (it applies to every posterior: the larger wins).
+    When the floor's group (posteriors of sources without their own keys, e.g. SIFT alone)
+    and a source's own group both have instances, the groups are first fitted apart, then
+    together under the estimator's rule (:func:`fit_jointly`): the floor reaches the other
+    groups' posteriors too.
     """
     groups = [i.group(point) for i in instances]
     fitted = {}
@@ -577,6 +581,8 @@ def fit_point(instances: list[Instance], table: TwinTable, point: tuple, cfg: Es
             start = est.shared_error(cfg, [] if g is None else [g])
             r, t, _ = fit_shared_error(table, m, start)
             fitted[g] = (r, t)
+    if None in fitted and len(fitted) > 1:
+        fitted = fit_jointly(table, groups, mask, fitted)
     new = {}
     for g, (r, t) in fitted.items():
         new.update(dict(zip(SHARED_KEYS[g], (r, t), strict=True)))
@@ -587,6 +593,38 @@ def fit_point(instances: list[Instance], table: TwinTable, point: tuple, cfg: Es
     cfg = with_settings(cfg, new)
     ld = table.log_density(*effective_shared(instances, point, cfg))
     return cfg, float(np.sum(ld[mask]))
+
+
+def rule_shared(groups: list, values: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Per-instance ``(rot_deg (n,), trans_m (n,))`` under the estimator's rule
+    (:func:`~mpgpose.pipeline.estimator.shared_error`): the floor ``values[None]``, or the
+    instance's own group's values where larger."""
+    fr, ft = values[None]
+    own = [values.get(g, (0.0, 0.0)) if g is not None else (0.0, 0.0) for g in groups]
+    o = np.asarray(own, float).reshape(-1, 2)
+    return np.maximum(fr, o[:, 0]), np.maximum(ft, o[:, 1])
+
+
+def fit_jointly(table: TwinTable, groups: list, mask: np.ndarray, start: dict) -> dict:
+    """The shared errors of every group (``start``: group -> ``(rot_deg, trans_m)``, the floor
+    ``None`` among them) maximizing ``Σ log p̄(T_gt)`` over ``mask`` under the estimator's
+    rule (:func:`rule_shared`): Nelder-Mead on the logarithms of all of them from ``start``."""
+    names = list(start)
+    lo = np.tile(np.log([_ROT_BOUNDS[0], _TRANS_BOUNDS[0]]), len(names))
+    hi = np.tile(np.log([_ROT_BOUNDS[1], _TRANS_BOUNDS[1]]), len(names))
+
+    def values(x):
+        e = np.exp(np.clip(x, lo, hi)).reshape(-1, 2)
+        return {g: (float(r), float(t)) for g, (r, t) in zip(names, e, strict=True)}
+
+    def neg(x):
+        v = np.sum(table.log_density(*rule_shared(groups, values(x)))[mask])
+        return -v if np.isfinite(v) else 1e300
+
+    x0 = np.log(np.array([start[g] for g in names], float)).ravel()
+    res = minimize(neg, x0, method="Nelder-Mead",
+                   options={"xatol": 1e-3, "fatol": 1e-4, "maxiter": 300 * len(x0)})  # fmt: skip
+    return values(res.x) if res.fun <= neg(x0) else dict(start)
 
 
 def select(instances: list[Instance], tables: dict, base: EstimateConfig, grid: Grid,
