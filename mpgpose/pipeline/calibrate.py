@@ -49,6 +49,7 @@ from ..geometry.chart import to_chart
 from ..mpg.mixture import LOG_PI2, MPG
 from ..mpg.normalization import log_normalizer
 from ..mpg.scoring import hdr_coverage
+from ..objects.shape_symmetry import model_shape_symmetries
 from ..perception.sift import detect_sift
 from . import estimator as est
 from .appearance_check import AppearanceCheck
@@ -269,14 +270,18 @@ def reasoned(
 ) -> MPG:  # fmt: skip
     """What ``estimate_object`` does after feature extraction, on cached feature mixtures:
     the depth check's reweighting, verified forward reasoning (with the ``appearance`` check,
-    :func:`appearance_for`, weighing the modes) and the twins step
+    :func:`appearance_for`, weighing the modes, and the model's shape symmetries for the stop
+    rule) and the twins step
     (:func:`~mpgpose.pipeline.twins.add_twins`, when ``model`` and the features' match
     ``kinds`` are given): the posterior without the shared error (the uniform when there are
     no features). tests/test_calibrate.py checks it against ``estimate_object``."""
     if not mixtures:
         return MPG.uniform(cfg.uniform_box())
     mixtures = est.apply_depth_check(mixtures, check, cfg)
-    post, _, _ = est.verified_reasoning(mixtures, labels, check, cfg, appearance)
+    # the stop rule counts a mode with its shape twins (as estimate_object)
+    syms = (model_shape_symmetries(model, cfg.shape_symmetry_tol_frac)
+            if model is not None and cfg.shape_symmetries else None)  # fmt: skip
+    post, _, _ = est.verified_reasoning(mixtures, labels, check, cfg, appearance, syms)
     if model is not None:
         post = add_twins(post, model, check, mixtures, kinds, cfg)
     return post
