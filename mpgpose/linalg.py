@@ -61,6 +61,14 @@ def inv_nan(A: np.ndarray) -> np.ndarray:
     return _gufuncs.inv(A, signature="d->d")
 
 
+def det_nan(A: np.ndarray) -> np.ndarray:
+    """Determinants of float matrices ``(P,n,n)`` (LU, one LAPACK call per batch); see
+    :func:`cholesky_nan`."""
+    if _gufuncs is None:  # pragma: no cover
+        return np.linalg.det(A)
+    return _gufuncs.det(A, signature="d->d")
+
+
 def _cholesky_columns(A: np.ndarray) -> np.ndarray:
     n = A.shape[-1]
     L = np.zeros_like(A)

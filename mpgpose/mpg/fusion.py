@@ -39,6 +39,7 @@ from .mixture import LOG_PI2, MPG, Box
 from .normalization import log_normalizer
 from .recenter import recenter_arrays
 from .truncation import truncate_to_box
+from .wide_fusion import refine_wide
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 DEFAULT_GATE = 25.0
@@ -52,143 +53,115 @@ LAPLACE_NEWTON_STEPS = 4
 
 # The pipeline fuses 1×1 and 2×1 pairs, so every numpy call counts, not the flops: the geometry
 # is a few matmuls (mpgpose.mpg.fastchart), LAPACK is called through its bare gufuncs
-# (mpgpose.linalg.cholesky_nan / inv_nan), and the whole call runs under one np.errstate.
+# (mpgpose.linalg.cholesky_nan / inv_nan / det_nan), and the whole call runs under one
+# np.errstate. Coordinates are [x; t] throughout (rotation first, as everywhere else).
 _I3 = np.eye(3)
-_I6 = np.eye(6)
-# Inside fuse_pairs the coordinates are ordered [t; x] (translation first, rotation last): the
-# last 3×3 block of the Cholesky factor of the Hessian is then the factor of the rotation's
-# profile Hessian (P_xx)⁻¹ (the Schur complement), which the Newton decrement needs.
-_PERM = np.array([3, 4, 5, 0, 1, 2])  # its own inverse
 # Gauss–Newton has converged once every pair's rotation step is below this decrement² (0.001 sd).
-# From the second round on, the Laplace step is evaluated at the same linearization (one more
-# matrix in the batch): where Gauss–Newton has converged there, the Newton steps to the Laplace
-# mode start from it (0.001 sd from the Gauss–Newton mean, where they started before), and
-# neither another Gauss–Newton round nor another evaluation is needed.
+# Every evaluation gives the Laplace step at the same linearization too (a rank-3 correction of
+# the Gauss–Newton product, see _gn_product): where Gauss–Newton has converged (or the Laplace
+# step's own decrement is below this), the Newton steps to the Laplace mode start there, and no
+# further evaluation is needed.
 _GN_DECREMENT = 1e-6
 
 
 def _sides(tA, mA, SA, tB, mB, SB):
     """What every linearization of both sides needs, computed once per call of fuse_pairs.
 
-    Side axis first (``0``: A, ``1``: B), coordinates ``[t; x]``: ``L(t*) (2,P,4,4)``,
-    ``−μ (2,P,6)``, ``Σ⁻¹ (2,P,6,6)``, ``log|Σ_A| + log|Σ_B| (P,)`` and ``Σ (2,P,6,6)``.
+    Side axis first (``0``: A, ``1``: B), coordinates ``[x; t]``: ``L(t*) (2,P,4,4)``, ``μ
+    (2,P,6)``, the rotation rows of ``Σ⁻¹`` (their first three columns, ``(2,P,3,3)``), those
+    rows times ``−μ`` (``(2,P,3)``, the gradient's part that does not move with the chart) and
+    ``Σ (2,P,6,6)``.
     """
     P = tA.shape[0]
     t, mu, S = np.empty((2, P, 4)), np.empty((2, P, 6)), np.empty((2, P, 6, 6))
     t[0], t[1], mu[0], mu[1], S[0], S[1] = tA, tB, mA, mB, SA, SB
-    log_det = 2.0 * np.log(la.cholesky_nan(S).diagonal(axis1=-2, axis2=-1)).sum(axis=(0, 2))
-    s_inv = la.inv_nan(S)[:, :, _PERM[:, None], _PERM]
+    s_inv_x = la.inv_nan(S)[:, :, :3]
+    rho0 = -(s_inv_x @ mu[..., None])[..., 0]
     lc = (t @ CONJ_LEFT).reshape(2, P, 4, 4)
-    return lc, -mu[:, :, _PERM], s_inv, log_det, S[:, :, _PERM[:, None], _PERM]
+    return lc, mu, s_inv_x[..., :3], rho0, S
 
 
 def _subset(pre, idx):
     """The pairs ``idx`` of :func:`_sides`' arrays."""
-    lc, neg_mu, s_inv, log_det, S = pre
-    return lc[:, idx], neg_mu[:, idx], s_inv[:, idx], log_det[idx], S[:, idx]
+    return tuple(x[:, idx] for x in pre)
 
 
-def _gn_product(r, pre):
-    """Gauss–Newton product of both sides linearized at ``r``, in covariance form.
+def _gn_product(r, pre, exact: bool = False):
+    """Gauss–Newton product of both sides linearized at ``r (P,4)``, in covariance form, and
+    (``exact``) the Laplace step at the same linearization.
 
-    ``x_S = g(e, x)``, ``e = x_S(r)``, is ``e + J x`` at ``x = 0``, ``J⁻¹ = (I − [e]×)/(1+|e|²)``
-    and ``|det J| = (1+|e|²)²``: side ``S`` is ``|det J|⁻¹ N(y; [μ_t; J⁻¹(μ_x − e)], T Σ Tᵀ)``,
-    ``T = blkdiag(I₃, J⁻¹)``, and the product ``N(m1; m2, S1+S2) N(y; m, P)``. (The
-    information form of :func:`_quadratic_at` loses everything to cancellation where ``r`` is
-    near 180° from a tangent point, ``|e|`` ~ 1e5, as a start rotation can be; this form does
-    not.) Returns, ``[t; x]``, ``mean``, ``cov``, log mass (no ``Z``) and the rotation's
-    decrement² ``m_xᵀ P_xx⁻¹ m_x``.
+    ``x_S = ψ(x) = g(e, x)``, ``e = x_S(r)``, is ``e + J x`` at ``x = 0``, ``J⁻¹ = (I −
+    [e]×)/(1+|e|²)`` and ``|det J| = (1+|e|²)²``: side ``S`` is ``|det J|⁻¹ N(y; [J⁻¹(μ_x −
+    e); μ_t], T Σ Tᵀ)``, ``T = blkdiag(J⁻¹, I₃)``, and the product ``N(m1; m2, S1+S2) N(y; m,
+    P)``. (The information form loses everything to cancellation where ``r`` is near 180° from
+    a tangent point, ``|e|`` ~ 1e5, as a start rotation can be; this form does not.)
+
+    The exact Hessian adds ``C = Σ_S Σ_k ρ_k ∇²ψ_k`` to the rotation block of ``P⁻¹`` (``ρ =
+    Σ⁻¹ (y_S(0) − μ)``, ``∂²ψ_k/∂x_i∂x_j = M_ki e_j + M_kj e_i + 2 e_k e_i e_j``, ``M = I +
+    [e]×``: the chart changes' curvature weighted by the residuals, which Gauss–Newton drops).
+    A rank-3 update: with ``Q = P_xx⁻¹`` and ``M = Q + C`` (the exact Hessian's Schur
+    complement on the rotation; not positive definite → NaN), ``A = P_{·x} Q`` and ``g = Q
+    m_x``, the exact step has rotation covariance ``M⁻¹``, mean ``m + A (M⁻¹ g − m_x)``,
+    covariance ``P + A (M⁻¹ − P_xx) Aᵀ``, decrement² ``gᵀ M⁻¹ g`` and log mass ``lm − ½ (gᵀ
+    m_x − gᵀ M⁻¹ g) − ½ log det(M P_xx)`` (Woodbury and the determinant lemma).
+
+    Returns ``(mean (P,6), cov (P,6,6), log mass (no Z), decrement²)`` of the Gauss–Newton
+    product (decrement² ``m_xᵀ P_xx⁻¹ m_x``) and the same four for the Laplace step, or
+    ``None`` without ``exact``.
     """
-    lc, neg_mu, _, _, S = pre
-    u = lc @ r[:, :, None]  # t_S* ⊗ r, (2,P,4,1)
-    e = u[..., 1:, 0] / u[..., :1, 0]  # x_S(r), (2,P,3)
+    lc, mu0, s_inv_xx, rho0, S = pre
+    u = (lc @ r[:, :, None])[..., 0]  # t_S* ⊗ r, (2,P,4)
+    e = u[..., 1:] / u[..., :1]  # x_S(r), (2,P,3)
     n2 = 1.0 + (e * e).sum(axis=-1)
-    j_inv = (_I3 - skew_fast(e)) / n2[..., None, None]
-    mu = -neg_mu
-    mu[..., 3:] = (j_inv @ (mu[..., 3:] - e)[..., None])[..., 0]
+    sk = skew_fast(e)
+    j_inv = (_I3 - sk) / n2[..., None, None]
+    mu = mu0.copy()
+    mu[..., :3] = (j_inv @ (mu0[..., :3] - e)[..., None])[..., 0]
     T = np.zeros(S.shape)
-    T[..., :3, :3] = _I3
-    T[..., 3:, 3:] = j_inv
+    T[..., :3, :3] = j_inv
+    T[..., 3:, 3:] = _I3
     SS = T @ S @ T.swapaxes(-1, -2)
     S1, d = SS[0], mu[1] - mu[0]
-    St = S1 + SS[1]
-    L, St_inv = la.cholesky_nan(St), la.inv_nan(St)
+    St_inv = la.inv_nan(S1 + SS[1])
     K = S1 @ St_inv
     m = mu[0] + (K @ d[:, :, None])[:, :, 0]
     P = S1 - K @ S1
     quad = (d * (St_inv @ d[:, :, None])[:, :, 0]).sum(axis=1)
-    log_mass = (-0.5 * quad - np.log(L.diagonal(axis1=1, axis2=2)).sum(axis=1)
-                - 3.0 * _LOG_2PI - 2.0 * np.log(n2).sum(axis=0))  # fmt: skip
-    mx = m[:, 3:]
-    dec = (mx * (la.inv_nan(P[:, 3:, 3:]) @ mx[:, :, None])[:, :, 0]).sum(axis=1)
-    return m, P, log_mass, dec
-
-
-def _quadratic_at(r, pre, gn: bool = True, exact: bool = False):
-    """Product of both sides in the chart at ``r (P,4)``: its local Gaussian and mass.
-
-    Side ``S`` at the chart point ``y = [t; x]`` has coordinates ``y_S = [t; ψ(x)]``,
-    ``ψ(x) = g(e, x)``, ``e = x_S(r)``. With ``ρ = Σ⁻¹ (y_S(0) − μ)``, ``−log N_S`` has value
-    ``f0 = ½ (y_S(0) − μ)ᵀ ρ``, gradient ``Tᵀ ρ`` and Gauss–Newton Hessian ``Tᵀ Σ⁻¹ T``
-    (``T = blkdiag(I₃, ∂ψ)``, ``∂ψ = I + [e]× + e eᵀ`` at ``x = 0``): with it (``gn``) the
-    product is the Gaussian product of both sides linearized at ``r``. The exact Hessian
-    (``exact``) adds ``Σ_k ρ_k ∇²ψ_k``, ``∂²ψ_k/∂x_i∂x_j = M_ki e_j + M_kj e_i + 2 e_k e_i e_j``
-    (``M = I + [e]×``): the Laplace step. Both: one batch, Gauss–Newton rows first.
-
-    Returns, coordinates ``[t; x]``, ``mean (n,6)``, ``cov (n,6,6)`` (the step ``−H⁻¹g`` and
-    ``H⁻¹``), the log mass ``log ∫ N_A N_B`` over the chart's coordinates of the quadratic
-    model (the normalizer ``Z(mean, cov)`` not included) and the rotation's Newton
-    decrement² ``m_xᵀ (P_xx)⁻¹ m_x`` (0 at the mode); ``n = P`` or ``2P``. NaN where ``H``
-    is not positive definite.
-    """
-    lc, neg_mu, s_inv, log_det, _ = pre
-    u = lc @ r[:, :, None]  # t_S* ⊗ r, (2,P,4,1)
-    e = u[..., 1:, 0] / u[..., :1, 0]  # x_S(r), (2,P,3)
-    sk = skew_fast(e)
-    ee = e[..., :, None] * e[..., None, :]
-    res = neg_mu.copy()
-    res[..., 3:] += e
-    rho = (s_inv @ res[..., None])[..., 0]
-    T = np.zeros(s_inv.shape)
-    T[..., :3, :3] = _I3
-    T[..., 3:, 3:] = _I3 + sk + ee
-    Tt = T.swapaxes(-1, -2)
-    H = Tt @ s_inv @ T
-    H = H[0] + H[1]
-    g = (Tt @ rho[..., None])[..., 0]
-    g = g[0] + g[1]
-    f = 0.5 * (res * rho).sum(axis=(0, 2))
-    blocks = [H] if gn else []
-    if exact:
-        rr = rho[..., 3:]
-        me = rr + (rr[..., None, :] @ sk)[..., 0, :]  # Σ_k ρ_k M_ki
-        c = me[..., :, None] * e[..., None, :]
-        c = c + c.swapaxes(-1, -2) + 2.0 * (rr * e).sum(axis=-1)[..., None, None] * ee
-        He = H.copy()
-        He[:, 3:, 3:] += c[0] + c[1]
-        blocks.append(He)
-    if len(blocks) == 2:
-        H, g, f, log_det = (np.concatenate([x, x]) for x in (H, g, f, log_det))
-        H[len(f) // 2 :] = He
-    else:
-        H = blocks[0]
-    return _gaussian(H, g, f, log_det)
-
-
-def _gaussian(H, g, f, log_det_s):
-    """Mean ``−H⁻¹g``, covariance ``H⁻¹``, log mass and rotation decrement² (see
-    :func:`_quadratic_at`) of ``exp(−f − gᵀy − ½ yᵀHy)`` times both sides' normalizers."""
-    L = la.cholesky_nan(H)  # NaN where H is not positive definite
-    cov = la.inv_nan(H)
-    m = -(cov @ g[:, :, None])[:, :, 0]
-    w = (L[:, 3:, 3:].swapaxes(1, 2) @ m[:, 3:, None])[:, :, 0]  # L_xxᵀ m_x
-    log_det_h = 2.0 * np.log(L.diagonal(axis1=1, axis2=2)).sum(axis=1)
-    log_mass = -f - 0.5 * (g * m).sum(axis=1) - 0.5 * (log_det_h + log_det_s) - 3.0 * _LOG_2PI
-    return m, cov, log_mass, (w * w).sum(axis=1)
+    # log N(m1; m2, S1+S2) |det J_A det J_B|⁻¹; det St⁻¹ > 0 (a sum of two PD matrices)
+    log_mass = (
+        0.5 * (np.log(la.det_nan(St_inv)) - quad) - 3.0 * _LOG_2PI - 2.0 * np.log(n2).sum(axis=0)
+    )
+    P_xx, mx = P[:, :3, :3], m[:, :3]
+    Q = la.inv_nan(P_xx)
+    g = (Q @ mx[:, :, None])[:, :, 0]
+    dec = (mx * g).sum(axis=1)
+    gn = (m, P, log_mass, dec)
+    if not exact:
+        return gn, None
+    rho = rho0 + (s_inv_xx @ e[..., None])[..., 0]  # (Σ⁻¹ (y_S(0) − μ))_x, (2,P,3)
+    me = rho + (rho[..., None, :] @ sk)[..., 0, :]  # Σ_k ρ_k M_ki
+    c = me[..., :, None] * e[..., None, :]
+    c = (
+        c
+        + c.swapaxes(-1, -2)
+        + (2.0 * (rho * e).sum(axis=-1))[..., None, None] * (e[..., :, None] * e[..., None, :])
+    )
+    M = Q + c[0] + c[1]
+    L = la.cholesky_nan(M)  # NaN where the exact Hessian is not positive definite
+    M_inv = la.inv_nan(M)
+    A = P[:, :, :3] @ Q
+    h = (M_inv @ g[:, :, None])[:, :, 0]  # the exact step's rotation mean
+    dec_e = (g * h).sum(axis=1)
+    me_ = m + (A @ (h - mx)[:, :, None])[:, :, 0]
+    Pe = P + A @ (M_inv - P_xx) @ A.swapaxes(1, 2)
+    log_det = 2.0 * np.log(L.diagonal(axis1=1, axis2=2)).sum(axis=1) + np.log(la.det_nan(P_xx))
+    lm_e = log_mass - 0.5 * (dec - dec_e + log_det)
+    return gn, (me_, Pe, lm_e, dec_e)
 
 
 def _finite(m, P, lm):
-    return np.isfinite(lm) & np.isfinite(m).all(axis=1) & np.isfinite(P).all(axis=(1, 2))
+    """Pairs whose mean, covariance and mass are all finite (one sum: NaN and inf propagate)."""
+    return np.isfinite(lm + m.sum(axis=1) + P.sum(axis=(1, 2)))
 
 
 def _mean_rotation(t, m):
@@ -202,18 +175,22 @@ def _mean_rotations(tA, mA, SA, tB, mB, SB):
     qa, qb = _mean_rotation(tA, mA), _mean_rotation(tB, mB)
     u = to_chart_fast(qa, qb)
     theta = 2.0 * np.arctan(np.sqrt((u * u).sum(axis=1)))
-    lam_a = 3.0 / SA[:, :3, :3].trace(axis1=1, axis2=2)
-    lam_b = 3.0 / SB[:, :3, :3].trace(axis1=1, axis2=2)
-    return qa, u, theta, lam_b / (lam_a + lam_b)
+    # λ = 3 / tr Σ_rr: λ_B / (λ_A + λ_B) = tr_A / (tr_A + tr_B)
+    tr_a = SA[:, 0, 0] + SA[:, 1, 1] + SA[:, 2, 2]
+    return qa, u, theta, tr_a / (tr_a + SB[:, 0, 0] + SB[:, 1, 1] + SB[:, 2, 2])
 
 
 def _start_from(qa, u, theta, frac, long_way: bool) -> np.ndarray:
     """The point ``frac`` of the way along the geodesic from ``qa`` (see start_rotation)."""
-    n = np.tan(0.5 * theta)[:, None]
-    axis = np.where(n > 0, u / np.where(n > 0, n, 1.0), np.array([1.0, 0.0, 0.0]))
-    axis = np.where(np.isfinite(axis), axis, np.array([1.0, 0.0, 0.0]))
     angle = theta - 2.0 * np.pi if long_way else theta
-    return from_chart_fast(qa, axis * np.tan(0.5 * frac * angle)[:, None])
+    s = np.tan(0.5 * frac * angle)
+    # axis · tan(fθ/2) = u · tan(fθ/2) / |u| (|u| = tan(θ/2)); at |u| = 0 or ∞ the axis is x
+    x = u * (s / np.sqrt((u * u).sum(axis=1)))[:, None]
+    bad = ~np.isfinite(x.sum(axis=1))
+    if bad.any():
+        x[bad] = 0.0
+        x[bad, 0] = s[bad]
+    return from_chart_fast(qa, x)
 
 
 def start_rotation(tA, mA, SA, tB, mB, SB, long_way: bool = False) -> np.ndarray:
@@ -228,48 +205,41 @@ def start_rotation(tA, mA, SA, tB, mB, SB, long_way: bool = False) -> np.ndarray
         return _start_from(*_mean_rotations(tA, mA, SA, tB, mB, SB), long_way)
 
 
+def _converged(gn, lap):
+    """Pairs whose Gauss–Newton step, or the Laplace step at the same point, is below
+    ``_GN_DECREMENT`` (the chart is at the mode; another round changes nothing)."""
+    return (gn[3] <= _GN_DECREMENT) | ((lap[3] <= _GN_DECREMENT) & _finite(*lap[:3]))
+
+
 def _gauss_newton(r, pre, iterations, log_prior, gate):
     """Gauss–Newton rounds from ``r``; pairs gated after the first (see fuse_pairs).
 
-    From the second round on, the Laplace step is evaluated at the same linearization (see
-    ``_GN_DECREMENT``). Returns the kept pairs' indices and :func:`_sides` arrays, the last
-    chart point, the Gauss–Newton product there ``(m, P, log_mass)`` (``None`` where the
-    Laplace step there has converged for every pair) and the Laplace step there (``None``
-    when not evaluated or Gauss–Newton has not converged).
+    Every round also gives the Laplace step at its linearization (see :func:`_gn_product`).
+    Returns the kept pairs' indices and :func:`_sides` arrays, the last chart point, the
+    Gauss–Newton product there ``(m, P, log_mass, dec)`` and the Laplace step there (``None``
+    where some pair has not converged: :func:`_laplace` then starts one move further).
     """
-    m, P, lm, dec = _gn_product(r, pre)
-    ok = _finite(m, P, lm)
-    score = lm + (0.0 if log_prior is None else log_prior)
-    if ok.any():
-        ok &= score >= np.max(score[ok]) - gate
+    gn, lap = _gn_product(r, pre, exact=True)
+    ok = _finite(*gn[:3])
+    if len(ok) > 1 or not ok[0]:
+        score = gn[2] + (0.0 if log_prior is None else log_prior)
+        if ok.any():
+            ok &= score >= np.max(score[ok]) - gate
     idx = np.nonzero(ok)[0]
     if idx.size < len(ok):
-        r, m, P, lm, dec, pre = r[idx], m[idx], P[idx], lm[idx], dec[idx], _subset(pre, idx)
-    moved, lap = False, None
-    for k in range(max(1, iterations) - 1):
-        if idx.size == 0 or not np.any(dec > _GN_DECREMENT):
-            break  # converged: the chart is at the mode; another round changes nothing
+        r, pre = r[idx], _subset(pre, idx)
+        gn, lap = tuple(x[idx] for x in gn), tuple(x[idx] for x in lap)
+    if idx.size == 0:
+        return idx, pre, r, gn, None
+    done = _converged(gn, lap)
+    for _ in range(max(1, iterations) - 1):
+        if done.all():
+            return idx, pre, r, gn, lap
         # Move the chart to the posterior mean and linearize both sides there again.
-        r = from_chart_fast(r, m[:, 3:])
-        lap = None
-        if k == 0:
-            # The Laplace step here first (the pipeline's fusions converge in this round):
-            # its decrement, like Gauss–Newton's, measures the gradient, which vanishes at
-            # the mode for both; where it is below _GN_DECREMENT for every pair, this is the
-            # converged point, and the Gauss–Newton product (only a fallback for pairs whose
-            # Laplace step fails) is not needed.
-            lap = _quadratic_at(r, pre, gn=False, exact=True)
-            if np.all(lap[3] <= _GN_DECREMENT) and _finite(*lap[:3]).all():
-                return idx, pre, r, None, lap
-        m, P, lm, dec = _gn_product(r, pre)
-        moved = True
-    if not (moved and idx.size and not np.any(dec > _GN_DECREMENT)):
-        lap = None
-    elif lap is None:
-        # converged at r (0.001 sd from the mean): the Newton steps to the Laplace mode start
-        # here instead of one more move away
-        lap = _quadratic_at(r, pre, gn=False, exact=True)
-    return idx, pre, r, (m, P, lm), lap
+        r = from_chart_fast(r, gn[0][:, :3])
+        gn, lap = _gn_product(r, pre, exact=True)
+        done = _converged(gn, lap)
+    return idx, pre, r, gn, (lap if done.all() else None)
 
 
 def _laplace(r, gn, lap, pre):
@@ -285,15 +255,15 @@ def _laplace(r, gn, lap, pre):
     """
     rl = r
     if lap is None:
-        rl = from_chart_fast(r, gn[0][:, 3:])
-        lap = _quadratic_at(rl, pre, gn=False, exact=True)
+        rl = from_chart_fast(r, gn[0][:, :3])
+        lap = _gn_product(rl, pre, exact=True)[1]
     ml, Pl, lml, dec = lap
     for _ in range(LAPLACE_NEWTON_STEPS - 1):
         if not np.any(dec > LAPLACE_MAX_DECREMENT):
             break
-        rl = np.where(np.isfinite(ml[:, 3:]).all(axis=1, keepdims=True),
-                      from_chart_fast(rl, ml[:, 3:]), rl)  # fmt: skip
-        ml, Pl, lml, dec = _quadratic_at(rl, pre, gn=False, exact=True)
+        rl = np.where(np.isfinite(ml[:, :3]).all(axis=1, keepdims=True),
+                      from_chart_fast(rl, ml[:, :3]), rl)  # fmt: skip
+        ml, Pl, lml, dec = _gn_product(rl, pre, exact=True)[1]
     use = _finite(ml, Pl, lml) & (dec <= LAPLACE_MAX_DECREMENT)
     if use.all():
         return rl, ml, Pl, lml
@@ -312,34 +282,37 @@ def _fuse_pairs(tA, mA, SA, tB, mB, SB, iterations, log_prior, gate, start, pre=
     as a Gauss–Newton round) and come back as a sixth result ``(n,)``.
     """
     n_pairs = tA.shape[0]
-    tangent = (tA if start is None else start).copy()
-    mean, cov = mA.copy(), SA.copy()
-    log_mass, log_z = np.full(n_pairs, -np.inf), np.zeros(n_pairs)
     # Start from the data (never the identity): a given start, else between the means.
     if start is None:
         start = _start_from(*_mean_rotations(tA, mA, SA, tB, mB, SB), long_way=False)
     pre = _sides(tA, mA, SA, tB, mB, SB) if pre is None else pre
     idx, pre, r, gn, lap = _gauss_newton(start, pre, iterations, log_prior, gate)
-    if idx.size == 0:
-        if z_rows is None:
-            return tangent, mean, cov, log_mass, log_z
-        return tangent, mean, cov, log_mass, log_z, log_normalizer(*z_rows)
-    r, m, P, lm = _laplace(r, gn, lap, pre)
-    if z_rows is None:
-        lz = log_normalizer(m[:, 3:], P[:, 3:, 3:])
-    else:
-        lz = log_normalizer(np.concatenate([m[:, 3:], z_rows[0]]),
-                            np.concatenate([P[:, 3:, 3:], z_rows[1]]))  # fmt: skip
-        lz, z_extra = lz[: len(m)], lz[len(m) :]
-    lm = lm + lz
-    good = _finite(m, P, lm)
-    idx, P = idx[good], P[good][:, _PERM[:, None], _PERM]  # back to [x; t]
-    tangent[idx], mean[idx] = r[good], m[good][:, _PERM]
-    log_mass[idx], log_z[idx] = lm[good], lz[good]
-    cov[idx] = 0.5 * (P + P.swapaxes(1, 2))
-    if z_rows is None:
-        return tangent, mean, cov, log_mass, log_z
-    return tangent, mean, cov, log_mass, log_z, z_extra
+    if idx.size:
+        r, m, P, lm = _laplace(r, gn, lap, pre)
+        rows = (
+            (m[:, :3], P[:, :3, :3])
+            if z_rows is None
+            else (np.concatenate([m[:, :3], z_rows[0]]), np.concatenate([P[:, :3, :3], z_rows[1]]))
+        )
+        lz = log_normalizer(*rows)
+        z_extra, lz = lz[len(m) :], lz[: len(m)]
+        lm = lm + lz
+        P = 0.5 * (P + P.swapaxes(1, 2))
+        good = _finite(m, P, lm)
+        if idx.size == n_pairs and good.all():  # every pair kept: no scatter
+            out = r, m, P, lm, lz
+            return out if z_rows is None else (*out, z_extra)
+    tangent = start.copy()
+    mean, cov = mA.copy(), SA.copy()
+    log_mass, log_z = np.full(n_pairs, -np.inf), np.zeros(n_pairs)
+    if idx.size:
+        idx = idx[good]
+        tangent[idx], mean[idx], cov[idx] = r[good], m[good], P[good]
+        log_mass[idx], log_z[idx] = lm[good], lz[good]
+    elif z_rows is not None:
+        z_extra = log_normalizer(*z_rows)
+    out = tangent, mean, cov, log_mass, log_z
+    return out if z_rows is None else (*out, z_extra)
 
 
 def fuse_pairs(
@@ -534,7 +507,7 @@ def _pair_parts(a: MPG, b: MPG, iterations: int, gate: float, floor: float = -np
     second = _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate, pre, best)
     if second is not None:
         parts.append(second)
-    return parts
+    return refine_wide(parts, sides, log_prior)  # wide pairs' masses by quadrature
 
 
 def _chunk_sides(a: MPG, b: MPG, k: np.ndarray) -> tuple:
@@ -553,7 +526,7 @@ def _first_round_scores(a: MPG, b: MPG, k: np.ndarray, chunk: int) -> np.ndarray
     score = np.empty(len(k))
     for s in range(0, len(k), chunk):
         sides, log_prior, geo = _chunk_sides(a, b, k[s : s + chunk])
-        m, P, lm, _ = _gn_product(_start_from(*geo, long_way=False), _sides(*sides))
+        (m, P, lm, _), _ = _gn_product(_start_from(*geo, long_way=False), _sides(*sides))
         score[s : s + len(lm)] = np.where(_finite(m, P, lm), lm + log_prior, -np.inf)
     return score
 
