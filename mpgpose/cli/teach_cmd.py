@@ -107,6 +107,18 @@ def write_shape_features(tdir: Path, mesh, info) -> str:
     return f"{len(feats.coarse)} shape points"
 
 
+def write_shape_twins(tdir: Path, mesh, info) -> str:
+    """Search and store the shape symmetries and near twins (the estimator's default
+    ``shape_symmetry`` / ``twins`` parameters) in ``tdir/shape_twins.json``."""
+    from ..objects.info import compute_model_info
+    from ..objects.shape_symmetry import store_model_twins
+
+    info = info or compute_model_info(mesh)  # what load_model will use
+    _, syms, near = store_model_twins(tdir, mesh, float(info.diameter),
+                                      info.symmetries_discrete)  # fmt: skip
+    return f"{len(syms)} shape symmetries, {len(near['T'])} near twins"
+
+
 def teach_one(src, cfg, images: list[Path], tdir: Path, opts: dict) -> str:
     """Teach one object (``src``: ModelSource) into ``tdir``; the summary line to print.
 
@@ -156,6 +168,7 @@ def teach_one(src, cfg, images: list[Path], tdir: Path, opts: dict) -> str:
         msg += f", {len(e)} edges"
     if opts["shape_features"]:
         msg += ", " + write_shape_features(tdir, mesh, src.info)
+        msg += ", " + write_shape_twins(tdir, mesh, src.info)
     return f"{msg} -> {tdir}"
 
 
@@ -203,16 +216,18 @@ def teach_cmd(
         "--min-edge-length", help="Edges: shortest straight edge kept (metres).")] = 0.01,
     shape_features: Annotated[bool, typer.Option(
         "--shape-features/--no-shape-features", help="Also store the oriented points' shape "
-        "features (shape_features.npz, built for the estimator's default oriented_points settings; "
-        "without it they are built from the mesh in every estimate process).")] = True,
+        "features (shape_features.npz, built for the estimator's default oriented_points settings) "
+        "and the mesh's shape symmetries and near twins (shape_twins.json, for the default "
+        "shape_symmetry and twins settings); without them both are computed from the mesh in "
+        "every estimate process.")] = True,
     progress: Annotated[bool, typer.Option(
         "--progress/--no-progress", help="Show a progress bar.")] = True,
 ) -> None:  # fmt: skip
     """Teach object models: render a sphere of views, detect SIFT, back-project and cluster.
 
     Writes <models>/taught/obj_XXXXXX/{features.json,features.csv,descriptors.npy,edges.json,
-    shape_features.npz} (formats mpgpose.features/1, mpgpose.shape_features/1,
-    docs/models.md). Deterministic: the same inputs give the same bytes.
+    shape_features.npz,shape_twins.json} (formats mpgpose.features/1, mpgpose.shape_features/1,
+    mpgpose.shape_twins/1, docs/models.md). Deterministic: the same inputs give the same bytes.
     """
     from ..objects.teach import teach_sources
 

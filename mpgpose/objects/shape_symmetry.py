@@ -20,6 +20,8 @@ pipeline/twins.py keeps in the posterior.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from ..geometry.surface import sample_surface
@@ -117,12 +119,34 @@ def shape_symmetries(
     return out
 
 
+def _stored(model, params: dict):
+    """``(symmetries, near_twins)`` from the taught folder's ``shape_twins.json`` when it was
+    stored for these ``params`` and this mesh (:func:`mpgpose.objects.twin_store.load_twins`),
+    else None (no taught folder, no file, or stale: the caller searches)."""
+    from . import twin_store
+    from .shape_features import mesh_digest
+
+    tdir = getattr(model, "taught_dir", None)
+    if tdir is None or not (Path(tdir) / twin_store.FILE_NAME).is_file():
+        return None
+    return twin_store.load_twins(Path(tdir) / twin_store.FILE_NAME, params,
+                                 float(model.info.diameter), mesh_digest(model.mesh),
+                                 model.info.symmetries_discrete)  # fmt: skip
+
+
 def model_shape_symmetries(model, tol_frac: float = 0.01) -> list[np.ndarray]:
     """:func:`shape_symmetries` of an ObjectModel (its models_info symmetries as candidates),
-    computed once per tolerance and cached on the model."""
-    return model_cached(model, "_shape_symmetries", float(tol_frac), lambda: shape_symmetries(
-        model.mesh.vertices, model.mesh.faces, float(model.info.diameter),
-        model.info.symmetries_discrete, tol_frac))  # fmt: skip
+    computed once per tolerance and cached on the model; read from the taught folder's
+    ``shape_twins.json`` when it matches (:mod:`mpgpose.objects.twin_store`)."""
+
+    def make() -> list[np.ndarray]:
+        got = _stored(model, {"tol_frac": tol_frac})
+        if got is not None:
+            return got[0]
+        return shape_symmetries(model.mesh.vertices, model.mesh.faces, float(model.info.diameter),
+                                model.info.symmetries_discrete, tol_frac)  # fmt: skip
+
+    return model_cached(model, "_shape_symmetries", float(tol_frac), make)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -274,8 +298,36 @@ def _twin_table(kept: list, ring_axes: set, step: float) -> dict:
 def model_near_twins(model, tol_frac: float = 0.01, near_tol_frac: float = 0.03,
                      ring_step_deg: float = 30.0) -> dict:  # fmt: skip
     """:func:`near_twins` of an ObjectModel beyond its shape symmetries
-    (:func:`model_shape_symmetries` at ``tol_frac``), cached on the model."""
+    (:func:`model_shape_symmetries` at ``tol_frac``), cached on the model; read from the
+    taught folder's ``shape_twins.json`` when it was stored for these parameters and this mesh
+    (:mod:`mpgpose.objects.twin_store`; ``mpgpose teach`` writes it)."""
     key = (float(tol_frac), float(near_tol_frac), float(ring_step_deg))
-    return model_cached(model, "_near_twins", key, lambda: near_twins(
-        model.mesh.vertices, model.mesh.faces, float(model.info.diameter),
-        model_shape_symmetries(model, tol_frac), near_tol_frac, ring_step_deg))  # fmt: skip
+
+    def make() -> dict:
+        got = _stored(model, dict(zip(("tol_frac", "near_tol_frac", "ring_step_deg"), key,
+                                      strict=True)))  # fmt: skip
+        if got is not None:
+            return got[1]
+        return near_twins(model.mesh.vertices, model.mesh.faces, float(model.info.diameter),
+                          model_shape_symmetries(model, tol_frac), near_tol_frac,
+                          ring_step_deg)  # fmt: skip
+
+    return model_cached(model, "_near_twins", key, make)
+
+
+def store_model_twins(folder, mesh, diameter: float, known=None, params: dict | None = None):
+    """Search the shape symmetries and near twins of ``mesh`` (m) for ``params`` (default: the
+    estimator's, :data:`mpgpose.objects.twin_store.DEFAULT_PARAMS`) and store them in
+    ``folder/shape_twins.json``; ``known``: the models_info discrete symmetries (m).
+
+    Returns ``(path, symmetries, near_twins)``.
+    """
+    from . import twin_store
+    from .shape_features import mesh_digest
+
+    p = dict(twin_store.DEFAULT_PARAMS if params is None else params)
+    syms = shape_symmetries(mesh.vertices, mesh.faces, float(diameter), known, p["tol_frac"])
+    near = near_twins(mesh.vertices, mesh.faces, float(diameter), syms, p["near_tol_frac"],
+                      p["ring_step_deg"])  # fmt: skip
+    path = twin_store.save_twins(folder, syms, near, p, diameter, mesh_digest(mesh), known)
+    return path, syms, near
