@@ -228,3 +228,29 @@ def test_ring_twins_spread_about_their_axis():
     # linearized lever (|c| δ²/2: 0.1 mm at one sd, 1 cm off the origin)
     moved = np.linalg.norm(np.einsum("nij,j->ni", R, c) + t - c, axis=1)
     assert np.sqrt(np.mean(moved**2)) < 3e-4 and np.max(moved) < 3e-3
+
+
+def test_batched_feature_density_equals_the_sum_of_each_features_log_pdf():
+    # the twins' SIFT term evaluates all features' components in one batch; the reference is
+    # each mixture's own log_pdf (uniform and its box included), summed
+    from mpgpose.pipeline.twins import _feature_log_density
+
+    rng = np.random.default_rng(21)
+    q_all = Rotation.random(90, random_state=rng).as_quat(scalar_first=True)
+    mixes = []
+    for i in range(30):
+        k = 1 + i % 3
+        A = rng.normal(size=(k, 6, 6)) * 0.05
+        cov = A @ np.swapaxes(A, 1, 2) + 1e-3 * np.eye(6)
+        mean = np.c_[rng.normal(0, 0.1, (k, 3)), rng.normal(0, 0.05, (k, 3)) + [0, 0, 0.8]]
+        mixes.append(MPG.from_weights(q_all[3 * i : 3 * i + k], mean, cov, rng.random(k) + 0.1,
+                                      0.3, BOX))  # fmt: skip
+    mixes.append(MPG.uniform(BOX))  # a feature with no component
+    q = Rotation.random(40, random_state=rng).as_quat(scalar_first=True)
+    t = rng.normal(0, 0.05, (40, 3)) + [0, 0, 0.8]
+    t[0] = [5.0, 5.0, 5.0]  # outside every box: density 0 from every uniform
+    ref = np.sum([m.log_pdf(q, t) for m in mixes], axis=0)
+    got = _feature_log_density(mixes, q, t)
+    fin = np.isfinite(ref)
+    assert np.array_equal(fin, np.isfinite(got)) and fin.sum() >= 39
+    np.testing.assert_allclose(got[fin], ref[fin], rtol=1e-12, atol=1e-9)

@@ -39,7 +39,7 @@ import numpy as np
 
 from ..geometry import matrix_to_quat
 from ..mpg.composition import compose_pair_arrays
-from ..mpg.mixture import MPG
+from ..mpg.mixture import LOG_PI2, MPG
 from ..mpg.reduction import reduce
 from ..objects.shape_symmetry import model_near_twins, model_shape_symmetries
 from ..sensors.depth_check import depth_log_factor
@@ -106,11 +106,40 @@ def twin_operands(table: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def _feature_log_density(mixtures: list[MPG], q: np.ndarray, t: np.ndarray) -> np.ndarray:
     """``Σ_f log p_f(q, t)`` over the feature mixtures ``(P,4),(P,3) -> (P,)`` (uniform
-    component included, so a wrong match costs a bounded amount)."""
+    component included, so a wrong match costs a bounded amount).
+
+    All features' components are evaluated in one batch (``(P, C)``, C = their total: a few
+    tens of SIFT features of 1-3 components each); one ``log_pdf`` per feature cost ~0.1 s per
+    saltbox frame in fixed per-call overhead.
+    """
+    sizes = np.array([len(m) for m in mixtures], dtype=int)
     out = np.zeros(len(q))
-    for m in mixtures:  # a few tens of SIFT features; each log_pdf is vectorized over poses
-        out += m.log_pdf(q, t)
-    return out
+    if len(q) == 0 or not len(mixtures):
+        return out
+    # each feature's uniform: its density inside its box (the same as MPG.log_pdf's term)
+    log_u = np.array([
+        m.uniform_log_weight - LOG_PI2 - np.log(m.box.volume) if m.uniform_log_weight > -np.inf
+        else -np.inf for m in mixtures
+    ])  # fmt: skip
+    inside = np.stack([m.box.contains(t) if m.box is not None else np.zeros(len(t), bool)
+                       for m in mixtures], axis=1)  # fmt: skip
+    lu = np.where(inside, log_u[None], -np.inf)  # (P,F)
+    has = sizes > 0
+    comp_part = np.full((len(q), len(mixtures)), -np.inf)
+    if has.any():
+        mm = [m for m in mixtures if len(m)]
+        allc = MPG(np.concatenate([m.tangent for m in mm]), np.concatenate([m.mean for m in mm]),
+                   np.concatenate([m.cov for m in mm]),
+                   np.concatenate([m.log_weight for m in mm]))  # fmt: skip
+        terms = allc.component_log_pdf(q, t) + allc.log_weight[None]  # (P,C)
+        starts = np.r_[0, np.cumsum(sizes[has])[:-1]]
+        owner = np.repeat(np.arange(int(has.sum())), sizes[has])
+        top = np.maximum.reduceat(terms, starts, axis=1)  # (P,F') per-feature max
+        safe = np.where(np.isfinite(top), top, 0.0)
+        with np.errstate(divide="ignore"):
+            comp_part[:, has] = safe + np.log(np.add.reduceat(np.exp(terms - safe[:, owner]),
+                                                              starts, axis=1))  # fmt: skip
+    return out + np.logaddexp(comp_part, lu).sum(axis=1)
 
 
 def add_twins(post: MPG, model, check, mixtures: list[MPG], kinds: np.ndarray, cfg) -> MPG:
