@@ -161,37 +161,73 @@ def bench_uniform_product(rng):
     return out
 
 
+def _product_reference(A, B, mids, n, rng):
+    """Importance sampling of ``∫ pA pB`` with an equal mixture of A, B and ``mids`` (PGs at
+    the midpoints of both arcs, 1.5 times the product's spread) as proposal: log evidence,
+    samples, their exact normalized log density and self-normalized weights."""
+    comps = [A, B, *mids]
+    draws = [c.sample(n // len(comps), rng) for c in comps]
+    q, t = np.concatenate([d[0] for d in draws]), np.concatenate([d[1] for d in draws])
+    lc = np.stack([c.log_pdf(q, t) for c in comps])
+    lw = lc[0] + lc[1] - (np.logaddexp.reduce(lc, axis=0) - np.log(len(comps)))
+    w = np.exp(lw - lw.max())
+    log_ev = float(np.log(np.mean(w)) + lw.max())
+    return log_ev, q, t, lc[0] + lc[1] - log_ev, w / w.sum()
+
+
+def _distance_case(s, sep):
+    """PG pair of the fusion-distance table (``s=None``: one distribution, antipodal tangents)
+    and the proposal's midpoint PGs."""
+    if s is None:
+        c = np.diag([0.05**2] * 3 + [0.01**2] * 3)
+        A = mp.PG([1.0, 0, 0, 0], np.r_[0, 0, 1, 0, 0, 1.0], c)
+        B = mp.PG([0.0, 0, 0, 1], np.r_[0, 0, -1, 0, 0, 1.0], c)
+        return A, B, [mp.PG(_yaw(90), np.r_[0, 0, 0, 0, 0, 1.0], c / 2)]
+    c = np.diag([s * s] * 3 + [0.01**2] * 3)
+    A = mp.PG(_yaw(0), np.r_[0, 0, 0, 0, 0, 1.0], c)
+    B = mp.PG(_yaw(sep), np.r_[0, 0, 0, 0, 0, 1.0], c)
+    sp = min(1.0, 1.5 * s / np.sqrt(2))
+    cm = np.diag([sp * sp] * 3 + [0.01**2 / 2] * 3)
+    mids = [mp.PG(_yaw(sep / 2 + k), np.r_[0, 0, 0, 0, 0, 1.0], cm) for k in (0, 180)]
+    return A, B, mids
+
+
 def bench_fusion_distance(rng):
     """Issue 12 item 2: PG x PG with tangent points far apart. Log evidence minus importance
-    sampling (3e5 draws from ½ pA + ½ pB, weights pA pB / proposal) and KL(exact || fused)."""
-    out = {}
-    cases = [("same_180", None, 180.0), ("s0.1_40", 0.1, 40.0), ("s0.3_40", 0.3, 40.0),
-             ("s0.3_120", 0.3, 120.0), ("s1.0_120", 1.0, 120.0),
-             ("s1.0_179.9", 1.0, 179.9)]  # fmt: skip
+    sampling (2e5 draws, see _product_reference) and KL(exact || fused), before (the Laplace
+    mass alone: wide_fusion's quadrature gated off) and after; printed as a table. Also the
+    time of one fusion with and without the quadrature, narrow (pipeline-like, Gibbs σ 0.05)
+    and wide (σ 1, 179.9°)."""
+    from mpgpose.mpg import wide_fusion
+
+    gate, out = wide_fusion.WIDE_VARIANCE, {}
+    print("\n[fusion_distance table] case: nats before -> after | KL before -> after")
+    cases = [("same_180", None, 180.0)] + [
+        (f"s{s}_{sep}", s, sep) for s in (0.1, 0.3, 0.6, 1.0) for sep in (40.0, 120.0, 170.0, 179.9)
+    ]
     for name, s, sep in cases:
-        if s is None:  # one distribution, written with exactly antipodal tangents
-            c = np.diag([0.05**2] * 3 + [0.01**2] * 3)
-            A = mp.PG([1.0, 0, 0, 0], np.r_[0, 0, 1, 0, 0, 1.0], c)
-            B = mp.PG([0.0, 0, 0, 1], np.r_[0, 0, -1, 0, 0, 1.0], c)
-        else:
-            c = np.diag([s * s] * 3 + [0.01**2] * 3)
-            A = mp.PG(_yaw(0), np.r_[0, 0, 0, 0, 0, 1.0], c)
-            B = mp.PG(_yaw(sep), np.r_[0, 0, 0, 0, 0, 1.0], c)
-        qa, ta, _ = A.sample(150_000, rng)
-        qb, tb, _ = B.sample(150_000, rng)
-        q, t = np.concatenate([qa, qb]), np.concatenate([ta, tb])
-        la, lb = A.log_pdf(q, t), B.log_pdf(q, t)
-        lw = la + lb - (np.logaddexp(la, lb) - np.log(2))
-        log_ev = float(np.log(np.mean(np.exp(lw - lw.max()))) + lw.max())
-        w = np.exp(lw - lw.max())
-        w /= w.sum()
-        try:
+        A, B, mids = _distance_case(s, sep)
+        log_ev, q, t, lp, w = _product_reference(A, B, mids, 200_000, rng)
+        row = {}
+        for when, g in (("before", np.inf), ("after", gate)):
+            wide_fusion.WIDE_VARIANCE = g
             F = mp.fuse(A, B, reduce=False)
-        except mp.errors.ValidationError:
-            out[f"{name}_nats"] = float("nan")  # "do not overlap"
-            continue
-        out[f"{name}_nats"] = F.meta["log_evidence"] - log_ev
-        out[f"{name}_kl"] = float(w @ (la + lb - log_ev - F.log_pdf(q, t)))
+            row[f"{name}_nats_{when}"] = F.meta["log_evidence"] - log_ev
+            row[f"{name}_kl_{when}"] = float(w @ (lp - F.log_pdf(q, t)))
+        wide_fusion.WIDE_VARIANCE = gate
+        out.update(row)
+        print(f"  {name:14s} {row[f'{name}_nats_before']:+.4f} -> {row[f'{name}_nats_after']:+.4f}"
+              f" | {row[f'{name}_kl_before']:.4f} -> {row[f'{name}_kl_after']:.4f}"
+              f"  (ESS {1 / np.sum(w**2):.0f})")  # fmt: skip
+    for name, (s, sep) in (("narrow", (0.05, 30.0)), ("wide", (1.0, 179.9))):
+        A, B, _ = _distance_case(s, sep)
+        for when, g in (("before", np.inf), ("after", gate)):
+            wide_fusion.WIDE_VARIANCE = g
+            mp.fuse(A, B, reduce=False)
+            out[f"{name}_fuse_ms_{when}"] = 1e3 * median_time(
+                lambda A=A, B=B: mp.fuse(A, B, reduce=False), 31
+            )
+        wide_fusion.WIDE_VARIANCE = gate
     return out
 
 
