@@ -165,6 +165,29 @@ appearance:
   min_radius_px: 3.0          # [number >= 0] ... at least (px)
   max_radius_px: 10.0         # [number >= 0] ... at most (px)
 
+# ---------------------------------------------------------------- texture of each mode
+# After the twins step, models with a texture or vertex colours: the texture is rendered at
+# candidate poses of each heavy mode (turns about the model's ring axis, one symmetry period,
+# every scan_step_deg, times its discrete shape twins) and compared with the image by the
+# zero-mean normalized correlation of intensity gradients over the pixels the candidate puts
+# the object on, seen and inside the region (pipeline/texture_check.py). Log likelihood
+# -0.5 (n / pixels_per_sample) log(1 - rho^2) per candidate (n compared pixels); each mode's
+# mass is redistributed over its candidates and merged into one component per peak; only the
+# modes' differences count against the uniform. Skipped when gate_sift_support SIFT features
+# support the mode (SIFT is texture evidence already). docs/estimate.md, "Texture check".
+texture:
+  enabled: true               # [true/false]
+  scan_step_deg: 5.0          # [number in (0, 90]] turn between candidates about the ring axis
+  pixels_per_sample: 200.0    # [number > 0] compared pixels counted as one independent sample
+                              # (tempering; measured on generated frames, not data_samples)
+  blur_px: 1.0                # [number >= 0] Gaussian blur sigma of both sides before comparing
+  max_shift_px: 6             # [integer >= 0] image shift searched for each mode (its position
+                              # from depth is a few px off at a metre)
+  max_pixels: 3000            # [integer >= 100] compare at a coarser grid above this many px
+  max_modes: 3                # [integer >= 1] heaviest modes checked
+  min_weight: 0.01            # [number in [0, 1]] ... only those above this x the heaviest's
+  gate_sift_support: 6        # [integer >= 1] skip when this many SIFT features support the mode
+
 # ---------------------------------------------------------------- SIFT and matching ("sift")
 sift:
   contrast_threshold: 0.04    # [number >= 0] OpenCV SIFT contrast threshold

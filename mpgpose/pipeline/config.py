@@ -224,6 +224,26 @@ class AppearanceSettings(Section):
 
 
 @dataclass
+class TextureSettings(Section):
+    """Texture check (pipeline/texture_check.py): the model's texture rendered at candidate
+    poses (each heavy mode's turns about the ring axis and its shape twins) and compared with
+    the image by gradient ZNCC; a likelihood term that reweights and refines the modes."""
+
+    NAME = "texture"
+    FLAT = False
+    enabled: bool = setting(True)
+    scan_step_deg: float = setting(5.0, gt=0, le=90)
+    # measured on generated frames (not data_samples): docs/estimate.md, "Texture check"
+    pixels_per_sample: float = setting(200.0, gt=0)
+    blur_px: float = setting(1.0, ge=0)
+    max_shift_px: int = setting(6, ge=0)
+    max_pixels: int = setting(3000, ge=100)
+    max_modes: int = setting(3, ge=1)
+    min_weight: float = setting(0.01, ge=0, le=1)
+    gate_sift_support: int = setting(6, ge=1)
+
+
+@dataclass
 class SiftSettings(Section):
     """SIFT detection and descriptor matching ("sift"; its matches also feed "points")."""
 
@@ -339,7 +359,8 @@ class OrientedPointSettings(Section):
 # section name -> its class, in the order configs/estimate.yaml lists them
 SECTIONS: dict[str, type] = {c.NAME: c for c in (
     ReasoningSettings, UniformSettings, SharedErrorSettings, DepthCheckSettings,
-    ShapeSymmetrySettings, TwinSettings, VerificationSettings, AppearanceSettings, SiftSettings,
+    ShapeSymmetrySettings, TwinSettings, VerificationSettings, AppearanceSettings,
+    TextureSettings, SiftSettings,
     KeypointSettings,
     PointSettings, EdgeSettings, OrientedPointSettings)}  # fmt: skip
 
@@ -386,6 +407,7 @@ class EstimateConfig:
     twins: TwinSettings = field(default_factory=TwinSettings)
     verification: VerificationSettings = field(default_factory=VerificationSettings)
     appearance: AppearanceSettings = field(default_factory=AppearanceSettings)
+    texture: TextureSettings = field(default_factory=TextureSettings)
     sift: SiftSettings = field(default_factory=SiftSettings)
     keypoints: KeypointSettings = field(default_factory=KeypointSettings)
     points: PointSettings = field(default_factory=PointSettings)

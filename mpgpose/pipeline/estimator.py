@@ -40,6 +40,7 @@ from . import edge_source, oriented_source, point_source, sift_source, source_ch
 from .appearance_check import AppearanceCheck
 from .config import FEATURE_SOURCE_NAMES, EstimateConfig
 from .feature_set import FeatureSet, combine
+from .texture_check import texture_check
 from .twins import add_twins
 from .types import Frame, ObjectEstimate
 
@@ -402,6 +403,8 @@ def estimate_object(
                                                    syms)  # fmt: skip
         # shape twins the evidence cannot tell apart keep their weight (pipeline/twins.py)
         post = add_twins(post, model, check, fs.mixtures, fs.matches["kind"], cfg)
+        # the rendered texture decides the turns and twins depth cannot (texture_check.py)
+        post = texture_check(post, model, frame, check, fs.mixtures, fs.matches["kind"], cfg)
         post = add_shared_error(post, *shared_error(cfg, sources))
     else:
         post, trace, rejected = MPG.uniform(box), [], []
