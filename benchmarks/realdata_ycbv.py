@@ -419,6 +419,129 @@ def report(work: Path, variants: list[str], datasets: list[str], force: bool,
     return text + ["## Summary", "", *summary]
 
 
+def _tail_log_density(comp, table, rt: tuple, eps: float, k: float):
+    """``log p̄(T_gt)`` per instance under the heavy-tailed shared error: the posterior's
+    components convolved with ``N(rt)`` (weight ``1 - eps``) and with ``N(k rt)`` (``eps``);
+    ``comp``: the TwinTable without its uniform part."""
+    import numpy as np
+
+    c1, c2 = comp.log_density(*rt), comp.log_density(k * rt[0], k * rt[1])
+    u = table.uniform - table.log_s
+    return np.logaddexp(np.logaddexp(np.log1p(-eps) + c1, np.log(eps) + c2), u)
+
+
+def _fit_tail(comp, table, rt: tuple, mask) -> tuple[float, float, float]:
+    """``(eps, k, scale)`` maximizing the summed log density over ``mask``: the fitted shared
+    error ``rt`` times ``scale``, a fraction ``eps`` of it ``k`` times wider."""
+    import math
+
+    import numpy as np
+    from scipy.optimize import minimize
+
+    def unpack(x):
+        return 1 / (1 + math.exp(-x[0])), 1 + math.exp(x[1]), math.exp(x[2])
+
+    def neg(x):
+        eps, k, sc = unpack(x)
+        v = np.sum(_tail_log_density(comp, table, (rt[0] * sc, rt[1] * sc), eps, k)[mask])
+        return -v if np.isfinite(v) else 1e300
+
+    x0 = min(([a, b, 0.0] for a in (-3, -2, -1) for b in (0.5, 1.5, 2.5)), key=neg)
+    return unpack(minimize(neg, x0, method="Nelder-Mead", options={"maxiter": 600}).x)
+
+
+def _tail_mixture(post, rt_i: tuple, eps: float, k: float):
+    """One posterior with the heavy-tailed shared error (two copies of its components)."""
+    import math
+
+    import numpy as np
+
+    from mpgpose.mpg.mixture import MPG
+    from mpgpose.pipeline.estimator import add_shared_error
+
+    if len(post) == 0:
+        return post
+    a = add_shared_error(post, *rt_i)
+    b = add_shared_error(post, k * rt_i[0], k * rt_i[1])
+    return MPG(np.concatenate([a.tangent, b.tangent]), np.concatenate([a.mean, b.mean]),
+               np.concatenate([a.cov, b.cov]),
+               np.concatenate([a.log_weight + math.log1p(-eps), b.log_weight + math.log(eps)]),
+               post.uniform_log_weight, post.box, {})  # fmt: skip
+
+
+def tail_analysis(posteriors: Path) -> list[str]:
+    """What a heavier-tailed shared error would give, held out (docs/calibrate.md): on the
+    posteriors ``mpgpose calibrate --posteriors`` cached, for each fold: (A) calibrate's own
+    leave-one-scene-out fit (grid point and shared errors fitted without the fold), (B) A's
+    posteriors with the shared error a two-scale mixture, ``(1 - eps) N(s σ) + eps N(k s σ)``
+    with ``eps, k, s`` fitted without the fold too; coverage of the fold's GTs (1000 exact
+    samples, seed ``(0, i)``) and mean log density. Also A at each grid point (no selection)."""
+    import pickle
+
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT))
+    from mpgpose.mpg.scoring import hdr_coverage
+    from mpgpose.pipeline import calibrate as C
+    from mpgpose.pipeline.config import EstimateConfig
+
+    doc = pickle.loads(posteriors.read_bytes())
+    insts, key = doc["instances"], doc["key"]
+    base = EstimateConfig(**key["config"])
+    grid = C.Grid(tuple(key["grid"]), key["grid"])
+    tables = {p: C.TwinTable(insts, p) for p in grid.points()}
+    scenes = np.array([i.scene for i in insts])
+
+    def cover(m, i):
+        g = insts[i]
+        return hdr_coverage(m, g.q_gt, g.t_gt, C.LEVELS, 1000, np.random.default_rng([0, i]),
+                            g.R_sym, g.t_sym)[0][0]  # fmt: skip
+
+    out = [
+        f"posteriors: {posteriors} ({len(insts)} instances, grid {key['grid']})",
+        "",
+        "| held-out fold | n | A: in 50/90/95 % | A mean log p | B: in 50/90/95 % | "
+        "B mean log p | B fit (eps, k, s) | A grid point |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    per_point: dict = {}  # (grid point, dataset) -> held-out counts in 50/90/95 %
+    tot = {}
+    for h in sorted(set(scenes)):
+        mask, idx = scenes != h, np.nonzero(scenes == h)[0]
+        p, cfg, _ = C.select(insts, tables, base, grid, mask)
+        rt = C.effective_shared(insts, p, cfg)
+        comp = C.TwinTable(insts, p)
+        comp.uniform = np.full(len(insts), -np.inf)
+        eps, k, sc = _fit_tail(comp, tables[p], rt, mask)
+        ld_a = tables[p].log_density(*rt)[idx]
+        ld_b = _tail_log_density(comp, tables[p], (rt[0] * sc, rt[1] * sc), eps, k)[idx]
+        a = np.array([cover(C.with_shared_error(insts[i], p, cfg), i) for i in idx])
+        b = np.array([cover(_tail_mixture(insts[i].posteriors[p],
+                                          (rt[0][i] * sc, rt[1][i] * sc), eps, k), i)
+                      for i in idx])  # fmt: skip
+        ds = h.split("/")[0]
+        for q in grid.points():
+            cq, _ = C.fit_point(insts, tables[q], q, grid.config(base, q), mask)
+            got = np.array([cover(C.with_shared_error(insts[i], q, cq), i) for i in idx])
+            per_point[(q, ds)] = per_point.get((q, ds), np.zeros(3)) + got.sum(0)
+        t = tot.setdefault(ds, [0, np.zeros(3), np.zeros(3), 0.0, 0.0])
+        t[0] += len(idx)
+        t[1], t[2] = t[1] + a.sum(0), t[2] + b.sum(0)
+        t[3], t[4] = t[3] + ld_a.sum(), t[4] + ld_b.sum()
+        out.append(f"| {h} | {len(idx)} | {'/'.join(str(int(x)) for x in a.sum(0))} | "
+                   f"{ld_a.mean():.2f} | {'/'.join(str(int(x)) for x in b.sum(0))} | "
+                   f"{ld_b.mean():.2f} | {eps:.3f}, {k:.1f}, {sc:.2f} | {p} |")  # fmt: skip
+    for ds, (n, a, b, la, lb) in tot.items():
+        out.append(
+            f"| **{ds} (all folds)** | {n} | {'/'.join(str(int(x)) for x in a)} | "
+            f"{la / n:.2f} | {'/'.join(str(int(x)) for x in b)} | {lb / n:.2f} | | |"
+        )
+    out += ["", f"A at each grid point {grid.keys} (held out, all folds; in 50/90/95 %):"]
+    out += [f"  {q} {ds}: {'/'.join(str(int(x)) for x in v)} of {tot[ds][0]}"
+            for (q, ds), v in sorted(per_point.items(), key=str)]  # fmt: skip
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, default=ROOT / "out" / "bench_ycbv")
@@ -429,7 +552,13 @@ def main() -> None:
                     help="mpgpose calibrate --report JSON of the *_loso variants")  # fmt: skip
     ap.add_argument("--text", type=Path, default=ROOT / "benchmarks" / "realdata_ycbv_latest.txt",
                     help="where the output is also written")  # fmt: skip
+    ap.add_argument("--tail-analysis", type=Path, default=None, metavar="POSTERIORS",
+                    help="only print the heavier-tailed shared error analysis of a "
+                    "`mpgpose calibrate --posteriors` file")  # fmt: skip
     args = ap.parse_args()
+    if args.tail_analysis is not None:
+        print("\n".join(tail_analysis(args.tail_analysis)))
+        return
     if not YCBV.is_dir() or not LMO.is_dir():
         sys.exit(f"{YCBV} or {LMO} is absent")
     variants, datasets = args.variants.split(","), args.datasets.split(",")
