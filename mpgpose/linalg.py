@@ -69,6 +69,57 @@ def det_nan(A: np.ndarray) -> np.ndarray:
     return _gufuncs.det(A, signature="d->d")
 
 
+# From this many matrices on, the closed forms below (a few elementwise passes and matmuls over
+# the batch) beat one LAPACK call per matrix (4096 6×6 inverses: 1.4 vs 2.9 ms; 65,536: 50 vs
+# 230 ms); below it the single gufunc call is cheaper than their ~25 numpy calls.
+CLOSED_FORM_MIN = 64
+
+
+def inv_det(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses and determinants of float matrices ``(P,n,n)``: LAPACK for small batches, for
+    ``n`` = 3 or 6 from :data:`CLOSED_FORM_MIN` on the adjugate (3×3) and 3×3 blocks with their
+    Schur complement (6×6, no pivoting: meant for symmetric positive-definite matrices, where
+    block elimination is as stable as Cholesky). inf/NaN where singular."""
+    n = A.shape[-1]
+    if A.shape[0] < CLOSED_FORM_MIN or n not in (3, 6) or A.ndim != 3:
+        return inv_nan(A), det_nan(A)
+    if n == 3:
+        return _inv3_det(A)
+    Ai, det_a = _inv3_det(A[:, :3, :3])
+    AiB = Ai @ A[:, :3, 3:]
+    CAi = A[:, 3:, :3] @ Ai
+    Si, det_s = _inv3_det(A[:, 3:, 3:] - A[:, 3:, :3] @ AiB)
+    out = np.empty(A.shape)
+    out[:, 3:, 3:] = Si
+    out[:, :3, 3:] = -(AiB @ Si)
+    out[:, 3:, :3] = -(Si @ CAi)
+    out[:, :3, :3] = Ai - out[:, :3, 3:] @ CAi
+    return out, det_a * det_s
+
+
+def inv_logdet_pd(A: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses and ``log det`` of symmetric 3×3 matrices ``(P,3,3)``; the log determinant is
+    NaN where a matrix is not positive definite (Cholesky for small batches, Sylvester's
+    leading minors from :data:`CLOSED_FORM_MIN` on)."""
+    if A.shape[0] < CLOSED_FORM_MIN or A.shape[-1] != 3:
+        L = cholesky_nan(A)  # NaN where not positive definite
+        return inv_nan(A), 2.0 * np.log(L.diagonal(axis1=-2, axis2=-1)).sum(axis=-1)
+    inv, det = _inv3_det(A)
+    a00 = A[:, 0, 0]
+    pd = (a00 > 0) & (a00 * A[:, 1, 1] - A[:, 0, 1] * A[:, 1, 0] > 0) & (det > 0)
+    return inv, np.where(pd, np.log(np.where(pd, det, 1.0)), np.nan)
+
+
+def _inv3_det(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`inv3` and :func:`det3` together (the adjugate's columns are cross products of
+    the rows; the determinant is one of them dotted with the remaining row)."""
+    a, b, c = M[:, 0], M[:, 1], M[:, 2]
+    adj = np.empty(M.shape)
+    adj[:, :, 0], adj[:, :, 1], adj[:, :, 2] = cross(b, c), cross(c, a), cross(a, b)
+    det = (a * adj[:, :, 0]).sum(axis=-1)
+    return adj / det[:, None, None], det
+
+
 def _cholesky_columns(A: np.ndarray) -> np.ndarray:
     n = A.shape[-1]
     L = np.zeros_like(A)

@@ -29,6 +29,8 @@ points may be any distance apart, 180° included):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .. import linalg as la
@@ -39,7 +41,6 @@ from .mixture import LOG_PI2, MPG, Box
 from .normalization import log_normalizer
 from .recenter import recenter_arrays
 from .truncation import truncate_to_box
-from .wide_fusion import refine_wide
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 DEFAULT_GATE = 25.0
@@ -56,6 +57,7 @@ LAPLACE_NEWTON_STEPS = 4
 # (mpgpose.linalg.cholesky_nan / inv_nan / det_nan), and the whole call runs under one
 # np.errstate. Coordinates are [x; t] throughout (rotation first, as everywhere else).
 _I3 = np.eye(3)
+_sum = np.add.reduce  # ndarray.sum adds a Python-level wrapper: a third of its cost here
 # Gauss–Newton has converged once every pair's rotation step is below this decrement² (0.001 sd).
 # Every evaluation gives the Laplace step at the same linearization too (a rank-3 correction of
 # the Gauss–Newton product, see _gn_product): where Gauss–Newton has converged (or the Laplace
@@ -64,21 +66,27 @@ _I3 = np.eye(3)
 _GN_DECREMENT = 1e-6
 
 
-def _sides(tA, mA, SA, tB, mB, SB):
+def _sides(tA, mA, SA, tB, mB, SB, pairs=None):
     """What every linearization of both sides needs, computed once per call of fuse_pairs.
 
     Side axis first (``0``: A, ``1``: B), coordinates ``[x; t]``: ``L(t*) (2,P,4,4)``, ``μ
-    (2,P,6)``, the rotation rows of ``Σ⁻¹`` (their first three columns, ``(2,P,3,3)``), those
-    rows times ``−μ`` (``(2,P,3)``, the gradient's part that does not move with the chart) and
-    ``Σ (2,P,6,6)``.
+    (2,P,6)``, the rotation rows of ``Σ⁻¹`` (``(2,P,3,6)``), those rows times ``−μ``
+    (``(2,P,3)``, the residual's part that does not move with the chart) and ``Σ (2,P,6,6)``.
+    ``pairs``: ``(cov_A (K_A,6,6), cov_B (K_B,6,6), i_A (P,), i_B (P,))`` when the pairs are
+    all pairs of two mixtures: ``Σ⁻¹`` is then inverted per component, not per pair.
     """
     P = tA.shape[0]
     t, mu, S = np.empty((2, P, 4)), np.empty((2, P, 6)), np.empty((2, P, 6, 6))
     t[0], t[1], mu[0], mu[1], S[0], S[1] = tA, tB, mA, mB, SA, SB
-    s_inv_x = la.inv_nan(S)[:, :, :3]
+    if pairs is None:
+        s_inv_x = la.inv_nan(S)[:, :, :3]
+    else:
+        s_inv_x = np.empty((2, P, 3, 6))
+        s_inv_x[0] = la.inv_nan(pairs[0])[:, :3][pairs[2]]
+        s_inv_x[1] = la.inv_nan(pairs[1])[:, :3][pairs[3]]
     rho0 = -(s_inv_x @ mu[..., None])[..., 0]
     lc = (t @ CONJ_LEFT).reshape(2, P, 4, 4)
-    return lc, mu, s_inv_x[..., :3], rho0, S
+    return lc, mu, s_inv_x, rho0, S
 
 
 def _subset(pre, idx):
@@ -96,9 +104,11 @@ def _gn_product(r, pre, exact: bool = False):
     P)``. (The information form loses everything to cancellation where ``r`` is near 180° from
     a tangent point, ``|e|`` ~ 1e5, as a start rotation can be; this form does not.)
 
-    The exact Hessian adds ``C = Σ_S Σ_k ρ_k ∇²ψ_k`` to the rotation block of ``P⁻¹`` (``ρ =
-    Σ⁻¹ (y_S(0) − μ)``, ``∂²ψ_k/∂x_i∂x_j = M_ki e_j + M_kj e_i + 2 e_k e_i e_j``, ``M = I +
-    [e]×``: the chart changes' curvature weighted by the residuals, which Gauss–Newton drops).
+    The exact Hessian adds ``C = Σ_S Σ_k ρ_k ∇²ψ_k`` to the rotation block of ``P⁻¹``, ``ρ =
+    Σ⁻¹ (y_S(0) − μ)``, ``∂²ψ_k/∂x_i∂x_j = M_ki
+    e_j + M_kj e_i + 2 e_k e_i e_j``, ``M = I + [e]×``: the chart changes' curvature weighted
+    by the residuals, which Gauss–Newton drops. (``ρ`` is taken at ``y = 0``, ``t = 0``
+    included, as before; see the note in the code.)
     A rank-3 update: with ``Q = P_xx⁻¹`` and ``M = Q + C`` (the exact Hessian's Schur
     complement on the rotation; not positive definite → NaN), ``A = P_{·x} Q`` and ``g = Q
     m_x``, the exact step has rotation covariance ``M⁻¹``, mean ``m + A (M⁻¹ g − m_x)``,
@@ -109,10 +119,10 @@ def _gn_product(r, pre, exact: bool = False):
     product (decrement² ``m_xᵀ P_xx⁻¹ m_x``) and the same four for the Laplace step, or
     ``None`` without ``exact``.
     """
-    lc, mu0, s_inv_xx, rho0, S = pre
+    lc, mu0, s_inv_x, rho0, S = pre
     u = (lc @ r[:, :, None])[..., 0]  # t_S* ⊗ r, (2,P,4)
     e = u[..., 1:] / u[..., :1]  # x_S(r), (2,P,3)
-    n2 = 1.0 + (e * e).sum(axis=-1)
+    n2 = 1.0 + _sum(e * e, axis=-1)
     sk = skew_fast(e)
     j_inv = (_I3 - sk) / n2[..., None, None]
     mu = mu0.copy()
@@ -122,51 +132,52 @@ def _gn_product(r, pre, exact: bool = False):
     T[..., 3:, 3:] = _I3
     SS = T @ S @ T.swapaxes(-1, -2)
     S1, d = SS[0], mu[1] - mu[0]
-    St_inv = la.inv_nan(S1 + SS[1])
+    St_inv, det_st = la.inv_det(S1 + SS[1])
     K = S1 @ St_inv
     m = mu[0] + (K @ d[:, :, None])[:, :, 0]
     P = S1 - K @ S1
-    quad = (d * (St_inv @ d[:, :, None])[:, :, 0]).sum(axis=1)
-    # log N(m1; m2, S1+S2) |det J_A det J_B|⁻¹; det St⁻¹ > 0 (a sum of two PD matrices)
-    log_mass = (
-        0.5 * (np.log(la.det_nan(St_inv)) - quad) - 3.0 * _LOG_2PI - 2.0 * np.log(n2).sum(axis=0)
-    )
+    quad = _sum(d * (St_inv @ d[:, :, None])[:, :, 0], axis=1)
+    # log N(m1; m2, S1+S2) |det J_A det J_B|⁻¹ (det St > 0: a sum of two PD matrices)
+    log_mass = -0.5 * (np.log(det_st) + quad) - 3.0 * _LOG_2PI - 2.0 * _sum(np.log(n2), axis=0)
     P_xx, mx = P[:, :3, :3], m[:, :3]
-    Q = la.inv_nan(P_xx)
+    Q, det_pxx = la.inv_det(P_xx)
     g = (Q @ mx[:, :, None])[:, :, 0]
-    dec = (mx * g).sum(axis=1)
+    dec = _sum(mx * g, axis=1)
     gn = (m, P, log_mass, dec)
     if not exact:
         return gn, None
-    rho = rho0 + (s_inv_xx @ e[..., None])[..., 0]  # (Σ⁻¹ (y_S(0) − μ))_x, (2,P,3)
+    A = P[:, :, :3] @ Q
+    # Residuals at the chart point y = 0 (x = 0, t = 0), as the information form before it took
+    # them. The mode's translation t̂ = m_t − A_t m_x is the right point (at t = 0 a side whose
+    # rotation and translation correlate puts its lever arm into C; see docs/reasoning.md §7),
+    # but it moves two saltbox_rgbd poses by 0.5-1° (not yet re-validated): kept as it was.
+    rho = rho0 + (s_inv_x[..., :3] @ e[..., None])[..., 0]  # (Σ⁻¹ (y_S(0) − μ))_x, (2,P,3)
     me = rho + (rho[..., None, :] @ sk)[..., 0, :]  # Σ_k ρ_k M_ki
     c = me[..., :, None] * e[..., None, :]
     c = (
         c
         + c.swapaxes(-1, -2)
-        + (2.0 * (rho * e).sum(axis=-1))[..., None, None] * (e[..., :, None] * e[..., None, :])
+        + (2.0 * _sum(rho * e, axis=-1))[..., None, None] * (e[..., :, None] * e[..., None, :])
     )
     M = Q + c[0] + c[1]
-    L = la.cholesky_nan(M)  # NaN where the exact Hessian is not positive definite
-    M_inv = la.inv_nan(M)
-    A = P[:, :, :3] @ Q
+    M_inv, log_det_m = la.inv_logdet_pd(M)  # NaN where the exact Hessian is not PD
     h = (M_inv @ g[:, :, None])[:, :, 0]  # the exact step's rotation mean
-    dec_e = (g * h).sum(axis=1)
+    dec_e = _sum(g * h, axis=1)
     me_ = m + (A @ (h - mx)[:, :, None])[:, :, 0]
     Pe = P + A @ (M_inv - P_xx) @ A.swapaxes(1, 2)
-    log_det = 2.0 * np.log(L.diagonal(axis1=1, axis2=2)).sum(axis=1) + np.log(la.det_nan(P_xx))
+    log_det = log_det_m + np.log(det_pxx)
     lm_e = log_mass - 0.5 * (dec - dec_e + log_det)
     return gn, (me_, Pe, lm_e, dec_e)
 
 
 def _finite(m, P, lm):
     """Pairs whose mean, covariance and mass are all finite (one sum: NaN and inf propagate)."""
-    return np.isfinite(lm + m.sum(axis=1) + P.sum(axis=(1, 2)))
+    return np.isfinite(lm + _sum(m, axis=1) + _sum(P, axis=(1, 2)))
 
 
 def _mean_rotation(t, m):
     """``from_chart(t, m[:, :3])``; ``t`` itself for re-centred components (exactly equal)."""
-    return from_chart_fast(t, m[:, :3]) if m[:, :3].any() else t
+    return from_chart_fast(t, m[:, :3]) if np.count_nonzero(m[:, :3]) else t
 
 
 def _mean_rotations(tA, mA, SA, tB, mB, SB):
@@ -174,10 +185,10 @@ def _mean_rotations(tA, mA, SA, tB, mB, SB):
     exactly 180° apart), their angle ``θ ∈ [0, π]`` and the fraction ``λ_B / (λ_A + λ_B)``."""
     qa, qb = _mean_rotation(tA, mA), _mean_rotation(tB, mB)
     u = to_chart_fast(qa, qb)
-    theta = 2.0 * np.arctan(np.sqrt((u * u).sum(axis=1)))
+    theta = 2.0 * np.arctan(np.sqrt(_sum(u * u, axis=1)))
     # λ = 3 / tr Σ_rr: λ_B / (λ_A + λ_B) = tr_A / (tr_A + tr_B)
-    tr_a = SA[:, 0, 0] + SA[:, 1, 1] + SA[:, 2, 2]
-    return qa, u, theta, tr_a / (tr_a + SB[:, 0, 0] + SB[:, 1, 1] + SB[:, 2, 2])
+    tr_a = SA[:, :3, :3].trace(axis1=1, axis2=2)
+    return qa, u, theta, tr_a / (tr_a + SB[:, :3, :3].trace(axis1=1, axis2=2))
 
 
 def _start_from(qa, u, theta, frac, long_way: bool) -> np.ndarray:
@@ -185,9 +196,9 @@ def _start_from(qa, u, theta, frac, long_way: bool) -> np.ndarray:
     angle = theta - 2.0 * np.pi if long_way else theta
     s = np.tan(0.5 * frac * angle)
     # axis · tan(fθ/2) = u · tan(fθ/2) / |u| (|u| = tan(θ/2)); at |u| = 0 or ∞ the axis is x
-    x = u * (s / np.sqrt((u * u).sum(axis=1)))[:, None]
-    bad = ~np.isfinite(x.sum(axis=1))
-    if bad.any():
+    x = u * (s / np.tan(0.5 * theta))[:, None]
+    if not np.isfinite(_sum(x, axis=None)):
+        bad = ~np.isfinite(_sum(x, axis=1))
         x[bad] = 0.0
         x[bad, 0] = s[bad]
     return from_chart_fast(qa, x)
@@ -208,7 +219,7 @@ def start_rotation(tA, mA, SA, tB, mB, SB, long_way: bool = False) -> np.ndarray
 def _converged(gn, lap):
     """Pairs whose Gauss–Newton step, or the Laplace step at the same point, is below
     ``_GN_DECREMENT`` (the chart is at the mode; another round changes nothing)."""
-    return (gn[3] <= _GN_DECREMENT) | ((lap[3] <= _GN_DECREMENT) & _finite(*lap[:3]))
+    return np.minimum(gn[3], lap[3]) <= _GN_DECREMENT  # (NaN: not converged)
 
 
 def _gauss_newton(r, pre, iterations, log_prior, gate):
@@ -233,13 +244,13 @@ def _gauss_newton(r, pre, iterations, log_prior, gate):
         return idx, pre, r, gn, None
     done = _converged(gn, lap)
     for _ in range(max(1, iterations) - 1):
-        if done.all():
+        if np.count_nonzero(done) == len(done):
             return idx, pre, r, gn, lap
         # Move the chart to the posterior mean and linearize both sides there again.
         r = from_chart_fast(r, gn[0][:, :3])
         gn, lap = _gn_product(r, pre, exact=True)
         done = _converged(gn, lap)
-    return idx, pre, r, gn, (lap if done.all() else None)
+    return idx, pre, r, gn, (lap if np.count_nonzero(done) == len(done) else None)
 
 
 def _laplace(r, gn, lap, pre):
@@ -259,7 +270,7 @@ def _laplace(r, gn, lap, pre):
         lap = _gn_product(rl, pre, exact=True)[1]
     ml, Pl, lml, dec = lap
     for _ in range(LAPLACE_NEWTON_STEPS - 1):
-        if not np.any(dec > LAPLACE_MAX_DECREMENT):
+        if not np.count_nonzero(dec > LAPLACE_MAX_DECREMENT):
             break
         rl = np.where(np.isfinite(ml[:, :3]).all(axis=1, keepdims=True),
                       from_chart_fast(rl, ml[:, :3]), rl)  # fmt: skip
@@ -484,7 +495,7 @@ def _pair_parts(a: MPG, b: MPG, iterations: int, gate: float, floor: float = -np
         sides = (a.tangent[ia], a.mean[ia], a.cov[ia], b.tangent[ib], b.mean[ib], b.cov[ib])
     geo = _mean_rotations(*sides)
     start = _start_from(*geo, long_way=False)
-    pre = _sides(*sides)
+    pre = _sides(*sides) if KA == 1 and KB == 1 else _sides(*sides, pairs=(a.cov, b.cov, ia, ib))
     if KA == 1 and KB == 1:
         # One pair: the gate cannot drop it, so the prior is not needed before the product, and
         # the inputs' normalizers (when not known yet) join the posterior's in one call.
@@ -507,7 +518,7 @@ def _pair_parts(a: MPG, b: MPG, iterations: int, gate: float, floor: float = -np
     second = _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate, pre, best)
     if second is not None:
         parts.append(second)
-    return refine_wide(parts, sides, log_prior)  # wide pairs' masses by quadrature
+    return parts
 
 
 def _chunk_sides(a: MPG, b: MPG, k: np.ndarray) -> tuple:
@@ -667,6 +678,25 @@ def _uniform_uniform(a: MPG, b: MPG, log_v: tuple) -> tuple[float, Box | None]:
     return float(lu), box
 
 
+def _collect(parts: list, lu: float) -> tuple:
+    """The parts ``[(t, m, c, lw), ...]`` as one set of arrays without the ``-inf`` weights,
+    and the log evidence ``log(Σ e^lw + e^lu)`` (``-inf`` when nothing overlaps)."""
+    if len(parts) == 1:  # one pair product, no uniforms: the pipeline's PG x PG
+        tangent, mean, cov, lw = parts[0]
+    elif parts:
+        tangent, mean, cov, lw = (np.concatenate(col) for col in zip(*parts, strict=True))
+    else:
+        tangent, mean, cov, lw = (np.zeros((0, *s)) for s in ((4,), (6,), (6, 6), ()))
+    if not np.isfinite(np.add.reduce(lw)):  # (one call where all are finite)
+        keep = np.isfinite(lw)
+        tangent, mean, cov, lw = tangent[keep], mean[keep], cov[keep], lw[keep]
+    top = max(float(lw.max()), lu) if len(lw) else lu
+    log_evidence = -np.inf
+    if top > -np.inf:
+        log_evidence = top + math.log(float(np.exp(lw - top).sum()) + math.exp(lu - top))
+    return tangent, mean, cov, lw, log_evidence
+
+
 def fuse(
     a: MPG,
     b: MPG,
@@ -727,14 +757,7 @@ def fuse(
             if lu_extra > -np.inf:
                 lu = float(np.logaddexp(lu, lu_extra))
                 box = box_extra if box is None else box
-    if parts:
-        tangent, mean, cov, lw = (np.concatenate(col) for col in zip(*parts, strict=True))
-        keep = np.isfinite(lw)
-        if not keep.all():
-            tangent, mean, cov, lw = tangent[keep], mean[keep], cov[keep], lw[keep]
-    else:
-        tangent, mean, cov, lw = (np.zeros((0, *s)) for s in ((4,), (6,), (6, 6), ()))
-    log_evidence = float(logsumexp(np.append(lw, lu)))
+    tangent, mean, cov, lw, log_evidence = _collect(parts, lu)
     if not np.isfinite(log_evidence):
         raise ValidationError("the two mixtures do not overlap: their product is zero everywhere")
     if len(tangent):

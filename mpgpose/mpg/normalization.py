@@ -28,7 +28,7 @@ import os
 import numpy as np
 
 from ..errors import ValidationError
-from ..linalg import cross, logsumexp
+from ..linalg import det_nan, logsumexp
 
 _ACTIVE: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -68,42 +68,50 @@ def log_normalizer_terms(
     ``μᵀ M⁻¹ μ = (|Mμ|² − tr(M) μᵀMμ + c2(M)|μ|²) / det M = (e0 + s e1 + s² a_0) / det M`` with
     ``e0 = a_2 − c1 a_1 + c2 a_0`` and ``e1 = c1 a_0 − a_1``. All per-term work is scalar.
     """
-    const, s = _term_constants(active_coefficients() if coefficients is None else coefficients)
-    mu = np.asarray(mean_r, dtype=float)
-    S = np.asarray(cov_rr, dtype=float)
-    d0, d1, d2 = S[:, 0, 0], S[:, 1, 1], S[:, 2, 2]
-    c1 = (d0 + d1 + d2)[:, None]
-    c2 = (
-        d0 * d1 - S[:, 0, 1] * S[:, 1, 0]
-        + d0 * d2 - S[:, 0, 2] * S[:, 2, 0]
-        + d1 * d2 - S[:, 1, 2] * S[:, 2, 1]
-    )[:, None]  # fmt: skip
-    c3 = (S[:, 0] * cross(S[:, 1], S[:, 2])).sum(axis=-1)[:, None]
-    Smu = (S @ mu[:, :, None])[:, :, 0]
-    a0 = (mu * mu).sum(axis=1)[:, None]
-    a1 = (mu * Smu).sum(axis=1)[:, None]
-    a2 = (Smu * Smu).sum(axis=1)[:, None]
-    # Numerator of μᵀ M⁻¹ μ collapses to e0 + s e1 + s² a0 (per component e0, e1), and
-    # det(I + 2bΣ) = (2b)³ det M, so each term needs two Horner steps, one log and one division.
-    e0 = a2 - c1 * a1 + c2 * a0
-    e1 = c1 * a0 - a1
-    det_m = c3 + s * (c2 + s * (c1 + s))
-    quad = (e0 + s * (e1 + s * a0)) / det_m
-    return const - 0.5 * (np.log(det_m) + quad)
+    co = active_coefficients() if coefficients is None else coefficients
+    return _terms(np.asarray(mean_r, dtype=float), np.asarray(cov_rr, dtype=float), co)[0]
+
+
+def _terms(mu: np.ndarray, S: np.ndarray, coefficients: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`log_normalizer_terms` for float arrays, and the reach ``tr Σ + |μ|²`` ``(K,)``.
+
+    In as few numpy calls as the maths allows (the fusions of the pipeline call it on one to
+    three rows, where each call costs more than the flops): both polynomials in ``s`` (``det
+    M = c3 + c2 s + c1 s² + s³`` and the numerator) are one matmul with the powers of ``s``.
+    """
+    const, powers = _term_constants(coefficients)
+    V = np.empty((len(mu), 2, 3))
+    V[:, 0] = mu
+    V[:, 1] = (S @ mu[:, :, None])[:, :, 0]
+    G = V @ V.swapaxes(1, 2)  # [[a0, a1], [a1, a2]]
+    a0, a1, a2 = G[:, 0, 0], G[:, 0, 1], G[:, 1, 1]
+    c1 = S[:, 0, 0] + S[:, 1, 1] + S[:, 2, 2]
+    c2 = 0.5 * (c1 * c1 - (S * S.swapaxes(1, 2)).sum(axis=(1, 2)))  # ½ (tr² Σ − tr Σ²)
+    coef = np.empty((len(mu), 2, 4))
+    coef[:, 0, 0], coef[:, 0, 1], coef[:, 0, 2], coef[:, 0, 3] = det_nan(S), c2, c1, 1.0
+    # Numerator of μᵀ M⁻¹ μ: e0 + s e1 + s² a0 with e0 = a2 − c1 a1 + c2 a0, e1 = c1 a0 − a1
+    coef[:, 1, 0], coef[:, 1, 1], coef[:, 1, 2] = a2 - c1 * a1 + c2 * a0, c1 * a0 - a1, a0
+    coef[:, 1, 3] = 0.0
+    poly = coef @ powers  # (K, 2, n): det M and the numerator at every s
+    det_m = poly[:, 0]
+    return const - 0.5 * (np.log(det_m) + poly[:, 1] / det_m), c1 + a0
 
 
 _CONSTANTS: dict = {}
 
 
 def _term_constants(coefficients: tuple) -> tuple[np.ndarray, np.ndarray]:
-    """``log a_i − 1.5 log(2 b_i)`` and ``s_i = 1/(2 b_i)``, each ``(1, n)``, per coefficient
-    set (cached by identity: the sets are module-level arrays, reused for every call)."""
+    """``log a_i − 1.5 log(2 b_i)`` ``(1, n)`` and the powers ``s_i^k``, ``k = 0…3``, of ``s_i
+    = 1/(2 b_i)`` ``(4, n)``, per coefficient set (cached by identity: the sets are
+    module-level arrays, reused for every call)."""
     key = id(coefficients[0]), id(coefficients[1])
     hit = _CONSTANTS.get(key)
     if hit is None or hit[0] is not coefficients[0] or hit[1] is not coefficients[1]:
         a = np.asarray(coefficients[0], dtype=float)[None, :]
         b = np.asarray(coefficients[1], dtype=float)[None, :]
-        hit = (coefficients[0], coefficients[1], np.log(a) - 1.5 * np.log(2.0 * b), 0.5 / b)
+        s = 0.5 / b[0]
+        powers = np.stack([np.ones_like(s), s, s * s, s**3])  # (4, n)
+        hit = (coefficients[0], coefficients[1], np.log(a) - 1.5 * np.log(2.0 * b), powers)
         if len(_CONSTANTS) > 16:  # sets passed by value, one per call: do not grow without end
             _CONSTANTS.clear()
         _CONSTANTS[key] = hit
@@ -155,16 +163,18 @@ def log_normalizer(
     (:func:`_tail_terms`): Z within 1e-8 relative up to Gibbs σ 1e4 with the default rule.
     """
     co = active_coefficients() if coefficients is None else coefficients
-    out = logsumexp(log_normalizer_terms(mean_r, cov_rr, co), axis=-1)
-    cov_rr = np.asarray(cov_rr, dtype=float)
     mean_r = np.asarray(mean_r, dtype=float)
+    cov_rr = np.asarray(cov_rr, dtype=float)
+    terms, reach = _terms(mean_r, cov_rr, co)
+    # the terms are finite for any finite PD input: log Σ exp without logsumexp's guards
+    top = terms.max(axis=1)
+    out = np.log(np.exp(terms - top[:, None]).sum(axis=1)) + top
     # E|x|² = tr Σ + |μ|²: wide, or far from the tangent point (a mean 170° away has |μ| = 11).
-    reach = np.trace(cov_rr, axis1=-2, axis2=-1) + np.sum(mean_r * mean_r, axis=-1)
     wide = reach > _WIDE_TRACE
-    if np.any(wide):
+    if wide.any():
         tail = _tail_terms(co)
         if tail is not None:
-            extra = logsumexp(log_normalizer_terms(mean_r[wide], cov_rr[wide], tail), axis=-1)
+            extra = logsumexp(_terms(mean_r[wide], cov_rr[wide], tail)[0], axis=-1)
             out[wide] = np.logaddexp(out[wide], extra)
     return out
 
