@@ -239,12 +239,23 @@ def _stand_in_appearance(self, tangent, mean, cov):
 
 def test_every_grid_point_scores_what_estimate_writes_appearance_included(monkeypatch):
     """Each grid point's cached posterior plus its shared error = ``estimate_object``'s mixture
-    with that point's config: the appearance check (here a stand-in term with a visible
-    effect: salt-box frame 1 with 70 % of its SIFT matches replaced by wrong ones has two
-    modes) and the twins step included, on the feature path and the reasoning-only path."""
+    with that point's config: the appearance check and the texture check (here stand-in terms
+    with a visible effect: salt-box frame 1 with 70 % of its SIFT matches replaced by wrong
+    ones has two modes), the stop rule and the twins step included, on the feature path and
+    the reasoning-only path."""
     from mpgpose.pipeline.appearance_check import AppearanceCheck
 
     monkeypatch.setattr(AppearanceCheck, "log_factor", _stand_in_appearance)
+    # the texture check (gated off on this sharp frame) as a stand-in that moves the weights,
+    # in both places that call it: a re-run path without it then differs
+    from mpgpose.pipeline import estimator
+
+    def texture(post, *args):
+        return estimator.reweighted(post, np.where(post.mean[:, 4] < post.mean[:, 4].max(),
+                                                   -2.0, 0.0))  # fmt: skip
+
+    monkeypatch.setattr(estimator, "texture_check", texture)
+    monkeypatch.setattr(C, "texture_check", texture)
     models = load_models([M1])
     base = EstimateConfig(sift={"outlier_fraction": 0.7},
                           reasoning={"stop_mode_weight": 0.999})  # fmt: skip
@@ -264,7 +275,7 @@ def test_every_grid_point_scores_what_estimate_writes_appearance_included(monkey
         np.testing.assert_allclose(got.cov, ref[p].cov, rtol=1e-9, atol=1e-15)
     on, off = ref[(100.0, True)], ref[(100.0, False)]
     assert np.max(np.abs(on.log_weight - off.log_weight)) > 1.0  # the term is in the test
-    assert "appearance.weight" in C.REASONING_KEYS
+    assert "appearance.weight" in C.REASONING_KEYS and "texture.enabled" in C.REASONING_KEYS
 
 
 # ---------------------------------------------------------------------- command line

@@ -53,8 +53,9 @@ from ..objects.shape_symmetry import model_shape_symmetries
 from ..perception.sift import detect_sift
 from . import estimator as est
 from .appearance_check import AppearanceCheck
-from .config import AppearanceSettings, EstimateConfig
+from .config import AppearanceSettings, EstimateConfig, TextureSettings
 from .schema import specs
+from .texture_check import texture_check
 from .twins import add_twins
 
 #: Nominal levels of the reported coverage.
@@ -81,8 +82,10 @@ REASONING_KEYS = frozenset({
     # the twins step (pipeline/twins.py) runs after verification, on the posterior
     "twins.enabled", "twins.near_tol_frac", "twins.ring_step_deg", "twins.n_eff",
     "twins.max_modes", "twins.min_weight", "twins.sift",
-}) | {f"appearance.{k}" for k in specs(AppearanceSettings)}  # fmt: skip
-# (the appearance check weighs the modes inside verified_reasoning: pipeline/appearance_check.py)
+}) | {f"appearance.{k}" for k in specs(AppearanceSettings)} | {
+    f"texture.{k}" for k in specs(TextureSettings)}  # fmt: skip
+# (the appearance check weighs the modes inside verified_reasoning: pipeline/appearance_check.py;
+# the texture check reweighs the posterior after the twins step: pipeline/texture_check.py)
 
 #: Default grid (the base config's own values are always added).
 DEFAULT_GRID = {
@@ -266,15 +269,16 @@ def appearance_for(frame, model, cfg: EstimateConfig, keypoints) -> AppearanceCh
 
 def reasoned(
     mixtures: list, labels: list, check, cfg: EstimateConfig, model=None, kinds=None,
-    appearance: AppearanceCheck | None = None,
+    appearance: AppearanceCheck | None = None, frame=None,
 ) -> MPG:  # fmt: skip
     """What ``estimate_object`` does after feature extraction, on cached feature mixtures:
     the depth check's reweighting, verified forward reasoning (with the ``appearance`` check,
     :func:`appearance_for`, weighing the modes, and the model's shape symmetries for the stop
-    rule) and the twins step
-    (:func:`~mpgpose.pipeline.twins.add_twins`, when ``model`` and the features' match
-    ``kinds`` are given): the posterior without the shared error (the uniform when there are
-    no features). tests/test_calibrate.py checks it against ``estimate_object``."""
+    rule), the twins step (:func:`~mpgpose.pipeline.twins.add_twins`, when ``model`` and the
+    features' match ``kinds`` are given) and the texture check
+    (:func:`~mpgpose.pipeline.texture_check.texture_check`, when the ``frame`` is given too):
+    the posterior without the shared error (the uniform when there are no features).
+    tests/test_calibrate.py checks it against ``estimate_object``."""
     if not mixtures:
         return MPG.uniform(cfg.uniform_box())
     mixtures = est.apply_depth_check(mixtures, check, cfg)
@@ -284,6 +288,8 @@ def reasoned(
     post, _, _ = est.verified_reasoning(mixtures, labels, check, cfg, appearance, syms)
     if model is not None:
         post = add_twins(post, model, check, mixtures, kinds, cfg)
+        if frame is not None:
+            post = texture_check(post, model, frame, check, mixtures, kinds, cfg)
     return post
 
 
@@ -331,7 +337,8 @@ def collect(
                 for p in pts:
                     cfg_p = grid.config(base, p)
                     post = reasoned(mix, labels, check, cfg_p, models[oid], fs.matches["kind"],
-                                    appearance_for(frame, models[oid], cfg_p, kp))  # fmt: skip
+                                    appearance_for(frame, models[oid], cfg_p, kp),
+                                    frame)  # fmt: skip
                     for i in insts:
                         if i.obj_id == oid:
                             i.posteriors[p], i.sources[p] = post, sources
