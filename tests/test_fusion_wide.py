@@ -148,3 +148,23 @@ def test_narrow_pairs_are_left_as_they_are():
     sides = tuple(x[None] for x in (p, m, c, p, m, c))
     parts = [(p[None], m[None], c[None], np.zeros(1))]
     assert wide_fusion.refine_wide(parts, sides, np.zeros(1)) is parts
+
+
+# The table of docs/reasoning.md section 7: .venv/bin/python tests/test_fusion_wide.py
+if __name__ == "__main__":
+    n = 400_000
+    print(f"Gibbs sigma, separation: nats, KL with the Laplace mass -> with the quadrature "
+          f"(reference as in the tests, {n} draws, seed 72)")  # fmt: skip
+    for s in (0.1, 0.3, 0.6, 1.0):
+        for sep in (40.0, 120.0, 170.0, 179.9):
+            a, b = _yaw_pg(0, s), _yaw_pg(sep, s)
+            rng = np.random.default_rng(72)
+            log_ev, q, t, lp, w = _reference(a, b, n, rng, min(1.0, 1.5 * s / np.sqrt(2)))
+            row, gate = [], wide_fusion.WIDE_VARIANCE
+            for g in (np.inf, gate):
+                wide_fusion.WIDE_VARIANCE = g
+                F = mp.fuse(mp.PG(*a), mp.PG(*b), reduce=False)
+                row += [F.meta["log_evidence"] - log_ev, float(w @ (lp - F.log_pdf(q, t)))]
+            wide_fusion.WIDE_VARIANCE = gate
+            print(f"{s:4} {sep:6.1f}: {row[0]:+.4f} {row[1]:.4f} -> {row[2]:+.4f} {row[3]:.4f}"
+                  f"  (ESS {1 / np.sum(w**2):.0f})")  # fmt: skip

@@ -14,14 +14,20 @@ deterministic quadrature of the exact product:
 - ``ρ_k`` is a partition of unity over the pair's parts (near 180° the product has two modes,
   one part each): ``ρ_k ∝ c_k N(x_k(q); m_k, P_k) / Z_k``, the parts' own rotation marginals
   with their Laplace weights ``c_k`` (``ρ = 1`` for a pair with one part);
-- the rotation integral is a spherical–radial rule in the whitened chart of the part:
-  ``x = m_x + L z`` (``L Lᵀ = P_xx``), ``z = ρ u``, Gauss–Legendre in ``s = ρ / (1 + ρ)``
-  (``ρ`` reaches ∞: the chart covers SO(3) but the 180° shell, where the integrand decays as
-  ``ρ⁻⁴``) times a Lebedev rule on the sphere; ``dS = (1 + |x|²)⁻² |L| d³z``.
+- the rotation integral is a spherical–radial rule in the whitened chart of the part,
+  ``x = m_x + L z`` (``L Lᵀ = P_xx``), ``z = ρ u``, ``dS = (1 + |x|²)⁻² |L| d³z``: radii of
+  generalized Gauss–Laguerre (weight ``ρ² e^{−ρ²/2}``) for inputs up to Gibbs σ 0.6, of
+  Gauss–Legendre in ``s = ρ / (1 + ρ)`` above (``ρ`` reaches ∞: the chart covers SO(3) but
+  the 180° shell, where the integrand of a very wide product decays only as ``ρ⁻⁴``), times a
+  Lebedev rule on the sphere.
 
 The part keeps its mean and covariance (the Laplace Gaussian at its mode); only its mass
-changes. Narrow pairs are not touched (:data:`WIDE_VARIANCE`): there the Laplace mass is
-within a few thousandths of a nat and the pipeline's 1×1 / 2×1 fusions pay one comparison.
+changes. Which pairs are refined is decided by measurement (docs/reasoning.md section 7):
+either side's rotation variance at least :data:`WIDE_VARIANCE` (below it the Laplace mass
+is within 0.009 nats at any separation; the 151 fusions of saltbox_rgbd, Gibbs σ ≤ 0.105,
+pay one comparison), a predicted Laplace error of at least :data:`REFINE_ABOVE_NATS`, and a
+weight within :data:`MASS_GATE_NATS` of the heaviest part. Large products fused in chunks
+(:func:`mpgpose.mpg.fusion._chunked_pair_parts`) are not refined.
 """
 
 from __future__ import annotations
