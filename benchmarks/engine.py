@@ -295,7 +295,10 @@ def bench_scaling(rng):
     product alone, each as a ratio to the same solve. ``K64_reduction_kl``: KL(unreduced ||
     reduced) by Monte Carlo over the unreduced 64 x 64 product (20,000 draws).
     Before (measured once, tracemalloc): reducing the 64 x 64 product took 16.7 s with a 6.5 GB
-    traced peak (the all-pairs merge table)."""
+    traced peak (the all-pairs merge table). The solve and the three timed calls alternate and
+    each keeps its least time over the repeats: on the shared machine the load moves the
+    batched solve by up to 10x between calls (1.3-17 ms for 4096 systems in one session), so
+    medians of separate loops gave the same (unchanged) code 32x, 86x and 104x at K = 64."""
     out = {}
     for K in (1, 4, 16, 64, 128, 256):
         A, B = _overlapping(K, rng), _overlapping(K, rng)
@@ -303,12 +306,20 @@ def bench_scaling(rng):
             m.log_z  # noqa: B018
         S = np.array([np.eye(6) * 2 + 0.1] * (K * K))
         b = np.ones((K * K, 6, 1))
-        t_solve = median_time(lambda S=S, b=b: np.linalg.solve(S, b), 5)
-        rep = 3 if K <= 64 else 1
-        t_fuse = median_time(lambda A=A, B=B: mp.fuse(A, B), rep)
-        t_pairs = median_time(lambda A=A, B=B: mp.fuse(A, B, reduce=False), rep)
         F = mp.fuse(A, B, reduce=False)
-        t_reduce = median_time(lambda F=F: mp.reduce(F), rep)
+        calls = (
+            lambda S=S, b=b: np.linalg.solve(S, b),
+            lambda A=A, B=B: mp.fuse(A, B),
+            lambda A=A, B=B: mp.fuse(A, B, reduce=False),
+            lambda F=F: mp.reduce(F),
+        )
+        least = [np.inf] * len(calls)
+        for _ in range(5 if K <= 64 else 2):
+            for i, fn in enumerate(calls):
+                t0 = time.perf_counter()
+                fn()
+                least[i] = min(least[i], time.perf_counter() - t0)
+        t_solve, t_fuse, t_pairs, t_reduce = least
         out[f"K{K}_fuse_ms"] = 1e3 * t_fuse
         out[f"K{K}_ratio_to_solve"] = t_fuse / t_solve
         out[f"K{K}_pairs_only_ratio"] = t_pairs / t_solve

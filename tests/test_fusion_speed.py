@@ -114,3 +114,21 @@ def test_batch_kernels_equal_pairs_one_at_a_time():
             gn1, lap1 = fusion._gn_product(r[k : k + 1], fusion._sides(*one), exact=True)
             for x, x1 in zip(gn + lap, gn1 + lap1, strict=True):
                 assert np.allclose(x[k], x1[0], rtol=1e-7, atol=1e-9 * np.abs(x1).max())
+
+
+def test_evaluation_in_passes_equals_one_batch(monkeypatch):
+    """Large batches are evaluated ``_EVAL_CHUNK`` pairs at a time: the same numbers."""
+    rng = np.random.default_rng(9)
+    K = 40
+    tA = canonical(_yaw(0.0) + rng.normal(0, 0.05, (K, 4)))
+    mA = np.c_[rng.normal(0, 0.02, (K, 3)), rng.normal(0, 0.01, (K, 3)) + [0, 0, 1.0]]
+    SA = np.array([_correlated_cov(rng, 0.05, 0.005) for _ in range(K)])
+    sides = (tA, mA, SA, tA[::-1], mA[::-1], SA[::-1])
+    with np.errstate(all="ignore"):
+        r = fusion.start_rotation(*sides)
+        pre = fusion._sides(*sides)
+        whole = fusion._gn_product(r, pre, exact=True)
+        monkeypatch.setattr(fusion, "_EVAL_CHUNK", 7)
+        parts = fusion._gn_product(r, pre, exact=True)
+    for x, y in zip(whole[0] + whole[1], parts[0] + parts[1], strict=True):
+        assert np.allclose(x, y, rtol=1e-12, atol=0.0)

@@ -41,7 +41,6 @@ from .mixture import LOG_PI2, MPG, Box
 from .normalization import log_normalizer
 from .recenter import recenter_arrays
 from .truncation import truncate_to_box
-from .wide_fusion import refine_wide
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 DEFAULT_GATE = 25.0
@@ -95,7 +94,26 @@ def _subset(pre, idx):
     return tuple(x[:, idx] for x in pre)
 
 
+# Pairs evaluated per pass of _gn_batch: a 1024-pair pass keeps its ~40 temporaries
+# ((2,P,6,6) float64: 0.6 MB each) in cache; one pass over all 65,536 pairs of a 256 × 256
+# product (75 MB each) took 2.7 s against 1.6 s in passes of 1024 (2.0 s in passes of 4096;
+# one run, load average 12), memory bandwidth and page faults being the limit.
+_EVAL_CHUNK = 1024
+
+
 def _gn_product(r, pre, exact: bool = False):
+    """:func:`_gn_batch` in passes of at most ``_EVAL_CHUNK`` pairs (same results)."""
+    n = r.shape[0]
+    if n <= _EVAL_CHUNK:
+        return _gn_batch(r, pre, exact)
+    outs = [_gn_batch(r[s : s + _EVAL_CHUNK], tuple(x[:, s : s + _EVAL_CHUNK] for x in pre),
+                      exact) for s in range(0, n, _EVAL_CHUNK)]  # fmt: skip
+    gn = tuple(np.concatenate([o[0][i] for o in outs]) for i in range(4))
+    lap = tuple(np.concatenate([o[1][i] for o in outs]) for i in range(4)) if exact else None
+    return gn, lap
+
+
+def _gn_batch(r, pre, exact: bool = False):
     """Gauss–Newton product of both sides linearized at ``r (P,4)``, in covariance form, and
     (``exact``) the Laplace step at the same linearization.
 
@@ -461,7 +479,7 @@ def _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate, p
     caller's ``np.errstate(all="ignore")``.
     """
     far = (geo[2] > 0.5 * np.pi) & np.isfinite(log_mass)
-    if far.any():
+    if np.count_nonzero(far):
         far[far] = _mass_bound(sides, geo[2], log_prior, far) >= best - gate
     far = np.nonzero(far)[0]
     if far.size == 0:
@@ -492,7 +510,7 @@ def _pair_parts(a: MPG, b: MPG, iterations: int, gate: float, floor: float = -np
         sides = (a.tangent, a.mean, a.cov, b.tangent, b.mean, b.cov)
     else:
         _input_log_z(a, b)
-        ia, ib = np.repeat(np.arange(KA), KB), np.tile(np.arange(KB), KA)
+        ia, ib = np.divmod(np.arange(KA * KB), KB)  # pair k is (k // K_B, k % K_B)
         sides = (a.tangent[ia], a.mean[ia], a.cov[ia], b.tangent[ib], b.mean[ib], b.cov[ib])
     geo = _mean_rotations(*sides)
     start = _start_from(*geo, long_way=False)
@@ -514,12 +532,12 @@ def _pair_parts(a: MPG, b: MPG, iterations: int, gate: float, floor: float = -np
         log_prior = a.log_weight[ia] + b.log_weight[ib] - a.log_z[ia] - b.log_z[ib]
         tp, m, P, log_mass, _ = _fuse_pairs(*sides, iterations, log_prior, gate, start, pre)
     lw = log_prior + log_mass
-    best = max(floor, float(np.max(lw)))
+    best = max(floor, float(lw.max()))
     parts = [(tp, m, P, lw)]
     second = _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate, pre, best)
     if second is not None:
         parts.append(second)
-    return refine_wide(parts, sides, log_prior)  # wide pairs' masses by quadrature
+    return parts
 
 
 def _chunk_sides(a: MPG, b: MPG, k: np.ndarray) -> tuple:

@@ -123,6 +123,7 @@ def _term_constants(coefficients: tuple) -> tuple[np.ndarray, np.ndarray]:
 # σ 30, -1.2e-4 at 100, -2.9e-3 at 1000, -1.5e-6 for a 1° PG 170° from its tangent point);
 # they get the rule's continuation down to b = 1e-12 as well.
 _WIDE_TRACE = 3.0
+_CHUNK = 4096  # rows per pass of log_normalizer (its term tables: 4096 × 2 × n floats)
 _TAIL_B_MIN = 1e-12
 _TAILS: dict = {}
 
@@ -165,6 +166,9 @@ def log_normalizer(
     co = active_coefficients() if coefficients is None else coefficients
     mean_r = np.asarray(mean_r, dtype=float)
     cov_rr = np.asarray(cov_rr, dtype=float)
+    if len(mean_r) > _CHUNK:  # passes whose (K, n) term tables stay in cache
+        return np.concatenate([log_normalizer(mean_r[s : s + _CHUNK], cov_rr[s : s + _CHUNK], co)
+                               for s in range(0, len(mean_r), _CHUNK)])  # fmt: skip
     terms, reach = _terms(mean_r, cov_rr, co)
     # the terms are finite for any finite PD input: log Σ exp without logsumexp's guards
     top = terms.max(axis=1)
