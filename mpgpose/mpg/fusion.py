@@ -41,6 +41,7 @@ from .mixture import LOG_PI2, MPG, Box
 from .normalization import log_normalizer
 from .recenter import recenter_arrays
 from .truncation import truncate_to_box
+from .wide_fusion import refine_wide
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 DEFAULT_GATE = 25.0
@@ -537,7 +538,7 @@ def _pair_parts(a: MPG, b: MPG, iterations: int, gate: float, floor: float = -np
     second = _second_modes(sides, geo, tp, m, P, log_mass, iterations, log_prior, gate, pre, best)
     if second is not None:
         parts.append(second)
-    return parts
+    return refine_wide(parts, sides, log_prior)  # wide pairs' masses by quadrature
 
 
 def _chunk_sides(a: MPG, b: MPG, k: np.ndarray) -> tuple:
