@@ -305,8 +305,9 @@ def family_scores(frame, model, R, t, cfg) -> dict:
             "shift": sh * f, "scale": f}  # fmt: skip
 
 
-def _sift_support(post: MPG, mixtures: list, kinds) -> int:
-    """SIFT features whose density at the dominant mode exceeds their wrong-match density."""
+def _sift_support(post: MPG, mixtures: list, kinds, enough: int) -> int:
+    """SIFT features whose density at the dominant mode exceeds their wrong-match density,
+    counted up to ``enough`` (the gate needs no more)."""
     sift = [m for m, k in zip(mixtures, kinds, strict=True) if k == KIND_SIFT and len(m)]
     if not sift or not len(post):
         return 0
@@ -317,6 +318,8 @@ def _sift_support(post: MPG, mixtures: list, kinds) -> int:
     for m in sift:  # a few tens of features at one pose
         best = float(np.max(m.component_log_pdf(q, t)[0] + m.log_weight))
         n += best > m.uniform_log_weight - LOG_PI2 - np.log(m.box.volume)
+        if n >= enough:
+            break
     return n
 
 
@@ -585,7 +588,7 @@ def texture_check(post: MPG, model, frame, check, mixtures: list, kinds, cfg) ->
         return post
     if not model.mesh.has_color:
         return _skip(post, "mesh without texture or vertex colours", t0)
-    if _sift_support(post, mixtures, kinds) >= tx.gate_sift_support:
+    if _sift_support(post, mixtures, kinds, tx.gate_sift_support) >= tx.gate_sift_support:
         return _skip(post, f"at least {tx.gate_sift_support} SIFT features support the mode", t0)
     scan = _scan(model, cfg)
     post = post.recenter()
