@@ -363,7 +363,10 @@ def bench_small_fusion(rng):
     one pair cannot beat). PG×PG: two single-feature hypotheses 3° and 4 mm apart (2° and 5 mm
     sd). 1×1 / 2×1 with uniforms: feature mixtures as the pipeline builds them (25 % wrong-match
     uniform on a 2 m box; the 2-component side holds the hypothesis and its 180° flip).
-    Before (issue 12, one process, load 1.2): PG×PG 2.4 ms."""
+    Before (issue 12, one process, load 1.2): PG×PG 2.4 ms. 2026-12-21, 330fc11 against the
+    rank-3 Laplace step (old and new alternated in one driver run, load ~10): PG×PG
+    0.82-0.94 → 0.52-0.57 ms (89-102 → 57-64 solves), 1×1 / 2×1 with uniforms 1.16-1.21 →
+    0.73-0.88 ms and 1.35-1.54 → 0.90-1.11 ms."""
     cov = _pg_cov(2, 0.005)
     a = mp.PG(_yaw(0), np.r_[0, 0, 0, 0.0, 0, 1.0], cov)
     b = mp.PG(_yaw(3), np.r_[0, 0, 0, 0.004, 0, 1.0], cov)
