@@ -187,6 +187,8 @@ texture:
   max_modes: 3                # [integer >= 1] heaviest modes checked
   min_weight: 0.01            # [number in [0, 1]] ... only those above this x the heaviest's
   gate_sift_support: 6        # [integer >= 1] skip when this many SIFT features support the mode
+  vertex_colors: false        # [true/false] also check meshes coloured per vertex (scanned; off:
+                              # on LM-O it turned the can end over end, docs/estimate.md)
 
 # ---------------------------------------------------------------- SIFT and matching ("sift")
 sift:

@@ -241,6 +241,8 @@ class TextureSettings(Section):
     max_modes: int = setting(3, ge=1)
     min_weight: float = setting(0.01, ge=0, le=1)
     gate_sift_support: int = setting(6, ge=1)
+    # LM-O's scanned vertex colours flipped its can end over end (docs/estimate.md)
+    vertex_colors: bool = setting(False)
 
 
 @dataclass

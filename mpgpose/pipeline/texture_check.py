@@ -10,9 +10,9 @@ frame's image, and uses the agreement as a likelihood term. Run after the twins 
 **Candidates.** For each heavy component ``k`` of the posterior (a *base*, pose ``T_k``),
 the family ``T_k ∘ S_j ∘ A(δ_i)``: ``S_j`` the shape's discrete twins
 (:func:`~mpgpose.pipeline.twins.model_twins` without its ring members, identity first) and
-``A(δ)`` the turn by ``δ`` about the model's *ring axis* (the axis of its ``models_info``
-discrete symmetries, one period; else the axis of its near-twin ring, a full turn;
-:func:`ring_axis`), ``δ_i = i · scan_step_deg``. A model without a ring gets ``δ = 0`` only.
+``A(δ)`` the turn by ``δ`` about the model's *ring axis* (the axis its shape is round about,
+one period of its ``models_info`` symmetries about it, else a full turn; :func:`ring_axis`),
+``δ_i = i · scan_step_deg``. A model without a ring gets ``δ = 0`` only.
 Components whose poses lie on a base's candidates (within 10° and 0.1 diameters, up to
 ``models_info`` symmetries) belong to its family and are replaced by it.
 
@@ -42,9 +42,10 @@ evaluated at the base's other coordinates (it does not move the axis or the posi
 turn's continuum is a grid of ``scan_step_deg``; the basins are moment-matched.
 
 **Gate.** The check is skipped (the posterior returned as it is, the cost a few ms) when it
-is off, the mesh has no colour, or at least ``gate_sift_support`` SIFT features support the
-dominant mode (they are texture evidence already: a sharp, well-matched posterior such as the
-salt box's pays nothing).
+is off, the mesh has no texture image (vertex colours count only with ``vertex_colors``: on
+LM-O's scanned colours it turned the can end over end), or at least ``gate_sift_support``
+SIFT features support the dominant mode (they are texture evidence already: a sharp,
+well-matched posterior such as the salt box's pays nothing).
 
 ``meta["texture"]`` records the families (candidates, best correlation, shift, masses before
 and after) and the seconds.
@@ -88,29 +89,25 @@ def ring_axis(model, tw, tol_frac: float) -> dict | None:
     """The model's ring axis: ``axis (3,)``, ``centre (3,)`` (m, object frame), ``period``
     (rad), or None.
 
-    The common axis of ``models_info``'s discrete symmetries when they all turn about one
-    (period ``2π / (n + 1)``); else the axis of the near-twin ring
-    (:func:`~mpgpose.objects.shape_symmetry.model_near_twins`, period ``2π``). None without
-    either, or when the axis is one of ``models_info``'s continuous symmetries (the texture
-    does not change along it).
+    A ring needs a shape round about the axis: the near-twin ring of
+    :func:`~mpgpose.objects.shape_symmetry.model_near_twins` (turns at two or more ring steps
+    that map the surface onto itself). Its period is ``2π / (n + 1)`` when ``models_info``'s
+    ``n`` discrete symmetries all turn about that axis (the print repeats), else ``2π``.
+    None without a ring (a ``models_info`` symmetry alone, such as an egg box's half-turn, says
+    nothing about the turns between), or when the axis is one of ``models_info``'s continuous
+    symmetries (the texture does not change along it).
     """
-    info = model.info
-    syms = [np.asarray(S, float) for S in (info.symmetries_discrete or [])]
-    ring = None
-    if syms:
-        axes = [_axis_of(S) for S in syms]
-        a0 = axes[0][0]
-        if all(abs(a @ a0) > np.cos(np.deg2rad(5)) for a, _, _ in axes):
-            ring = {"axis": a0, "centre": axes[0][1], "period": 2 * np.pi / (len(syms) + 1)}
-    if ring is None:
-        from ..objects.shape_symmetry import model_near_twins
+    from ..objects.shape_symmetry import model_near_twins
 
-        near = model_near_twins(model, tol_frac, tw.near_tol_frac, tw.ring_step_deg)
-        if near["ring"].any():
-            j = int(np.argmax(near["ring"]))
-            ring = {"axis": near["axis"][j], "centre": near["centre"][j], "period": 2 * np.pi}
-    if ring is None:
+    info = model.info
+    near = model_near_twins(model, tol_frac, tw.near_tol_frac, tw.ring_step_deg)
+    if not near["ring"].any():
         return None
+    j = int(np.argmax(near["ring"]))
+    ring = {"axis": near["axis"][j], "centre": near["centre"][j], "period": 2 * np.pi}
+    syms = [_axis_of(np.asarray(S, float)) for S in (info.symmetries_discrete or [])]
+    if syms and all(abs(a @ ring["axis"]) > np.cos(np.deg2rad(5)) for a, _, _ in syms):
+        ring["period"] = 2 * np.pi / (len(syms) + 1)
     for c in info.symmetries_continuous or []:
         a = np.asarray(c["axis"], float)
         if abs(a @ ring["axis"]) > np.linalg.norm(a) * np.cos(np.deg2rad(5)):
@@ -586,8 +583,8 @@ def texture_check(post: MPG, model, frame, check, mixtures: list, kinds, cfg) ->
     tx, t0 = cfg.texture, time.perf_counter()
     if not tx.enabled or len(post) == 0:
         return post
-    if not model.mesh.has_color:
-        return _skip(post, "mesh without texture or vertex colours", t0)
+    if model.mesh.texture is None and (model.mesh.vertex_colors is None or not tx.vertex_colors):
+        return _skip(post, "mesh without texture (vertex colours: texture.vertex_colors)", t0)
     if _sift_support(post, mixtures, kinds, tx.gate_sift_support) >= tx.gate_sift_support:
         return _skip(post, f"at least {tx.gate_sift_support} SIFT features support the mode", t0)
     scan = _scan(model, cfg)
