@@ -217,3 +217,33 @@ def test_mesh_only_model_is_unchanged(scene):
     off = texture_check(post, model, frame, None, [], np.zeros(0, int),
                         EstimateConfig(texture={"enabled": False}))  # fmt: skip
     assert off is post
+
+
+def test_vertex_colours_only_when_asked(scene):
+    """A vertex-coloured mesh (as LM-O's) is left alone by default (docs/estimate.md: on LM-O
+    the check turned the can end over end) and checked with ``texture.vertex_colors``."""
+    model, frame, R, t = scene
+    rng = np.random.default_rng(3)
+    cols = rng.integers(0, 255, (len(model.mesh.vertices), 3)).astype(np.uint8)
+    vc = ObjectModel(9, TexturedMesh(model.mesh.vertices, model.mesh.faces, vertex_colors=cols),
+                     model.info, features=None, edges=None)  # fmt: skip
+    post = _posterior([R], [t], [0.99])
+    out = texture_check(post, vc, frame, None, [], np.zeros(0, int), EstimateConfig())
+    assert np.array_equal(out.log_weight, post.log_weight) and "skipped" in out.meta["texture"]
+    on = texture_check(post, vc, frame, None, [], np.zeros(0, int),
+                       EstimateConfig(texture={"vertex_colors": True}))  # fmt: skip
+    assert "families" in on.meta["texture"]
+
+
+def test_a_half_turn_symmetry_alone_is_no_ring():
+    """A box with models_info's half-turn about its long axis (the egg box's kind): no ring to
+    scan (the shape is not round about it), so only its twins are compared."""
+    x, y, z = 0.03, 0.05, 0.08
+    v = np.array([[sx * x, sy * y, sz * z] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])  # fmt: skip
+    half = np.diag([-1.0, -1.0, 1.0, 1.0])
+    mesh = TexturedMesh(v, f)
+    model = ObjectModel(3, mesh, compute_model_info(mesh, [half]), features=None, edges=None)
+    cfg = EstimateConfig()
+    assert ring_axis(model, cfg.twins, cfg.shape_symmetry_tol_frac) is None
