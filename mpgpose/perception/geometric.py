@@ -396,6 +396,48 @@ def depth_support_scores(
     return sup.sum(1), vio.sum(1), cover
 
 
+# Why not Open3D's registration_icp: it is not bit-reproducible (parallel sums; poses differ
+# by 1e-18 between calls), and on a surface that leaves a direction unconstrained (the turn of a
+# cylinder about its axis, a plane sliding in itself) ICP amplifies that to tens of degrees, so
+# the LM-O / can_rgbd cans came out differently from one run to the next. This one is NumPy and
+# a k-d tree: deterministic. The damping of the point-to-plane normal equations, relative to their
+# mean diagonal, bounds the step along such a near-null direction.
+ICP_DAMPING = 1e-6
+# Convergence as Open3D's ICPConvergenceCriteria defaults: relative change of fitness and rmse.
+ICP_RELATIVE_CHANGE = 1e-6
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``(3,3)`` of the rotation vector ``w`` (rad)."""
+    a = float(np.linalg.norm(w))
+    if a < 1e-15:
+        return np.eye(3) + skew(w)
+    k = skew(w / a)
+    return np.eye(3) + np.sin(a) * k + (1.0 - np.cos(a)) * (k @ k)
+
+
+def _icp_step(p: np.ndarray, q: np.ndarray, n: np.ndarray | None) -> np.ndarray:
+    """The rigid update ``(4,4)`` moving the points ``p (m,3)`` towards their matches ``q``:
+    damped Gauss-Newton on the point-to-plane residuals ``(p - q)·n`` when the normals ``n`` are
+    given, else the closed-form least-squares (Kabsch) fit."""
+    dT = np.eye(4)
+    if n is None:
+        cp, cq = p.mean(0), q.mean(0)
+        U, _, Vt = np.linalg.svd((p - cp).T @ (q - cq))
+        D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+        dT[:3, :3] = Vt.T @ D @ U.T
+        dT[:3, 3] = cq - dT[:3, :3] @ cp
+        return dT
+    J = np.concatenate([np.cross(p, n), n], axis=1)  # d residual / d (w, v) at the identity
+    r = np.einsum("ij,ij->i", p - q, n)
+    H = J.T @ J
+    H += ICP_DAMPING * np.trace(H) / 6.0 * np.eye(6)
+    x = np.linalg.solve(H, -(J.T @ r))
+    dT[:3, :3] = _rodrigues(x[:3])
+    dT[:3, 3] = x[3:]
+    return dT
+
+
 def icp_refine(
     R: np.ndarray,
     t: np.ndarray,
@@ -405,37 +447,44 @@ def icp_refine(
     max_corr_m: float,
     iterations: int = 30,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
-    """Open3D ICP of scene points (camera frame) onto the model surface (object frame).
+    """ICP of scene points (camera frame) onto the model surface (object frame).
 
-    Registers ``scene_pts`` to ``model_pts`` starting from ``T_obj_cam = (R, t)⁻¹``
-    (point-to-plane when ``model_normals`` is given, else point-to-point) and returns the refined
-    ``T_cam_obj`` as ``(R (3,3), t (3,), info)``; ``info`` has Open3D's ``fitness``,
-    ``inlier_rmse`` (metres) and the number of source points.
+    Registers ``scene_pts (n,3)`` to ``model_pts (m,3)`` starting from ``T_obj_cam = (R, t)⁻¹``:
+    nearest model point within ``max_corr_m`` (m) as each scene point's match, then a
+    point-to-plane step (when ``model_normals (m,3)`` is given; damped, see
+    :data:`ICP_DAMPING`) or a point-to-point one, for at most ``iterations`` steps or until
+    fitness and rmse change by less than :data:`ICP_RELATIVE_CHANGE` (Open3D's criteria).
+    Deterministic (NumPy and a k-d tree): the same inputs give the same pose in every run.
+    Returns the refined ``T_cam_obj`` as ``(R (3,3), t (3,), info)``; ``info`` has
+    ``fitness`` (matched share of the scene points), ``inlier_rmse`` (m) and ``n_source``.
     """
-    o3d = _o3d()
-    reg = o3d.pipelines.registration
-    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(scene_pts, float)))
-    tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(model_pts, float)))
-    if model_normals is not None:
-        tgt.normals = o3d.utility.Vector3dVector(np.asarray(model_normals, float))
-        est = reg.TransformationEstimationPointToPlane()
-    else:
-        est = reg.TransformationEstimationPointToPoint()
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    init = np.linalg.inv(T)  # T_obj_cam
-    out = reg.registration_icp(
-        src,
-        tgt,
-        float(max_corr_m),
-        init,
-        est,
-        reg.ICPConvergenceCriteria(max_iteration=int(iterations)),
-    )
-    T_cam_obj = np.linalg.inv(np.asarray(out.transformation))
-    info = {
-        "fitness": float(out.fitness),
-        "inlier_rmse": float(out.inlier_rmse),
-        "n_source": int(len(scene_pts)),
-    }
+    src = np.asarray(scene_pts, float)
+    tgt = np.asarray(model_pts, float)
+    nrm = None if model_normals is None else np.asarray(model_normals, float)
+    tree = cKDTree(tgt)
+    T_cam_obj = np.eye(4)
+    T_cam_obj[:3, :3], T_cam_obj[:3, 3] = R, t
+    T = np.linalg.inv(T_cam_obj)  # T_obj_cam
+
+    def matches(T: np.ndarray):
+        p = src @ T[:3, :3].T + T[:3, 3]
+        d, j = tree.query(p, k=1, distance_upper_bound=float(max_corr_m))
+        ok = np.isfinite(d)
+        fit = float(ok.mean()) if len(ok) else 0.0
+        rmse = float(np.sqrt(np.mean(d[ok] ** 2))) if ok.any() else 0.0
+        return p[ok], j[ok], fit, rmse
+
+    p, j, fitness, rmse = matches(T)
+    for _ in range(int(iterations)):
+        if len(j) < 6:
+            break
+        T = _icp_step(p, tgt[j], None if nrm is None else nrm[j]) @ T
+        p, j, fit_new, rmse_new = matches(T)
+        done = (abs(fit_new - fitness) < ICP_RELATIVE_CHANGE
+                and abs(rmse_new - rmse) < ICP_RELATIVE_CHANGE)  # fmt: skip
+        fitness, rmse = fit_new, rmse_new
+        if done:
+            break
+    T_cam_obj = np.linalg.inv(T)
+    info = {"fitness": fitness, "inlier_rmse": rmse, "n_source": int(len(src))}
     return T_cam_obj[:3, :3], T_cam_obj[:3, 3], info
