@@ -121,7 +121,7 @@ def _yaw_pg(deg, rot_sd_gibbs, t=(0.0, 0.0, 1.0)):
         ("same_180", 0.02, 0.02),  # one distribution written with tangents 180° apart
         ("same_179.9", 0.02, 0.02),
         ("s0.3_40", 0.02, 0.02),
-        ("s0.3_120", 0.02, 0.02),  # Laplace alone: 0.033 nats; with the quadrature of wide pairs -0.003
+        ("s0.3_120", 0.02, 0.02),  # Laplace alone 0.033 nats; with the wide-pair quadrature -0.003
         # target 0.05 nats (Laplace alone 0.17); KL 0.06 remains: one Gaussian per mode
         ("s1.0_179.9", 0.05, 0.1),
     ],
