@@ -156,7 +156,7 @@ class Render:
     rgb: np.ndarray | None = None
 
 
-def _texel_size(mesh: TexturedMesh) -> np.ndarray | None:
+def texel_size(mesh: TexturedMesh) -> np.ndarray | None:
     """(F,) metres per texel per triangle (sqrt of 3-D area / texel area); None: no texture."""
     if mesh.texture is None:
         return None
@@ -196,7 +196,7 @@ def shade_hits(
         # orient normals towards the camera (thin or open meshes are lit from the seen side)
         n = np.where((n * d).sum(1, keepdims=True) > 0, -n, n)
         cos_i = np.abs((n * d).sum(1))
-        ts = _texel_size(it.mesh)
+        ts = texel_size(it.mesh)
         fp = None
         if ts is not None:
             z = hits.t[sel] * dirs[sel, 2]

@@ -18,26 +18,12 @@ import weakref
 import numpy as np
 
 from ..geometry.camera import pixel_rays
-from .render import RenderItem, build_scene, cast
+from .render import RenderItem, build_scene, cast, texel_size
 
 __all__ = ["render_candidates"]
 
 _SCENES: dict = {}  # id(mesh) -> (weakref to the mesh, its object-frame scene, texel sizes)
 _AMBIENT, _DIFFUSE = 0.45, 0.6  # objects.render.render's default shading
-
-
-def _texel_sizes(mesh) -> np.ndarray | None:
-    """``(F,)`` metres per texel per triangle (sqrt of 3-D area over texel area); None without
-    a texture (vertex colours need no mip level)."""
-    if mesh.texture is None:
-        return None
-    v = mesh.vertices[mesh.faces]
-    a3 = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
-    h, w = mesh.texture.shape[:2]
-    uv = mesh.uv[mesh.faces] * np.array([w, h])
-    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
-    a2 = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    return np.sqrt(a3 / np.maximum(a2, 1e-12))
 
 
 def _scene(mesh):
@@ -48,7 +34,7 @@ def _scene(mesh):
     if hit is None or hit[0]() is not mesh:
         for k in [k for k, v in _SCENES.items() if v[0]() is None]:
             del _SCENES[k]
-        hit = (weakref.ref(mesh), build_scene([RenderItem(mesh, np.eye(4))]), _texel_sizes(mesh))
+        hit = (weakref.ref(mesh), build_scene([RenderItem(mesh, np.eye(4))]), texel_size(mesh))
         _SCENES[key] = hit
     return hit[1], hit[2]
 
