@@ -56,6 +56,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from scipy.special import logsumexp
 
 from ..geometry.chart import from_chart
 from ..geometry.quaternion import matrix_to_quat, quat_distance, quat_to_matrix
@@ -472,11 +473,6 @@ def _family_components(base: tuple, lw: np.ndarray, twins, angles, ring, step):
     return t2, m2, c2, np.array(lws)
 
 
-def _logsumexp(x: np.ndarray) -> float:
-    m = float(np.max(x))
-    return m + float(np.log(np.exp(x - m).sum())) if np.isfinite(m) else m
-
-
 def _skip(post: MPG, why: str, t0: float) -> MPG:
     post.meta["texture"] = {"skipped": why, "seconds": time.perf_counter() - t0}
     return post
@@ -519,12 +515,12 @@ def _score_family(post: MPG, R, t, owner, b: int, k: int, scan: dict, frame, mod
         d = depth_log_factor(viol, cfg.twins.n_eff, cons, cfg.depth_check_support)
     # along the ring: the depth (flat for a round shape); between twins: the posterior's split
     d = d.reshape(J, -1)
-    d = d - np.array([_logsumexp(r) for r in d])[:, None]
+    d = d - logsumexp(d, axis=1, keepdims=True)
     prior_j = _twin_prior(R, post.weights, members, Rc, scan["syms"], J)
     lam = (d + prior_j[:, None]).ravel() + sc["log_lr"]
-    log_ev = _logsumexp(lam)  # log E_b[L]
+    log_ev = float(logsumexp(lam))  # log E_b[L]
     return {"base": k, "pose": (matrix_to_quat(Rb), np.concatenate([np.zeros(3), tb]), post.cov[k]),
-            "log_mass": _logsumexp(post.log_weight[members]), "log_evidence": log_ev,
+            "log_mass": float(logsumexp(post.log_weight[members])), "log_evidence": log_ev,
             "lw": (lam - log_ev).reshape(J, -1), "rho_max": float(sc["rho"].max()),
             "shift_px": sc["shift"].tolist(), "scale": int(sc["scale"])}  # fmt: skip
 
